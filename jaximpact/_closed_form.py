@@ -1,0 +1,388 @@
+"""Exact phases of the impulse path along fixed directions.
+
+Along a phase whose impulse direction `d = dI/dp` is fixed (slip in a constant direction `theta`,
+`d = n - mu theta`; stick along the line of no slip `s = C^-1 n`, `d = s / s_n`), every quantity of the
+paper is a polynomial in the normal impulse `p = I_n`:
+
+- `V(p) = V_a + b x`, `b = C d` (2.3), `x = p - p_a`;
+- `Z(p) = V . d = Z_a + phi x`, `phi = (d, C d)` (the `Phi` of (2.8), (2.9), constant here);
+- `W(p) = W_a + V_n,a x + b_n x^2 / 2` (the normal work of (4.2));
+- `E(p) = E_a + Z_a x + phi x^2 / 2` (the energy change, Theorem 1).
+
+So where each milestone (`V_n = 0`, `Z = 0`, every rule's end) lies on such a phase is a root of a
+linear or quadratic polynomial, solved here in closed form with cancellation-free formulas and with
+gradients that stay finite at the coincidences the paper's traps list (stick exactly at the end of
+compression, a coefficient of 0, no initial slip).
+
+The 2-D (planar) contact and the 3-D contact whose slip direction cannot turn are *entirely* two such
+phases: slip until `V_tau = 0`, then stick or slip resumed in the fixed direction `theta0` of (3.6).
+"""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, Bool, Float
+
+from ._custom_types import Mat, Scalar, TanMat, TanVec, Vec
+from ._restitution import AbstractRule, Ivanov, Newton, Poisson, Stronge
+
+# --------------------------------------------------------------------------------------------------
+# Gradient-safe primitives: the untaken branch of a `where` never sees 0 under a sqrt or a division,
+# so reverse mode does not produce 0 * inf = NaN (jax-ml/jax#1052 and friends).
+
+
+def safe_norm(x: Float[Array, " k"]) -> Scalar:
+    n2 = jnp.sum(x * x)
+    pos = n2 > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, n2, 1.0)), 0.0)
+
+
+def safe_sqrt(x: Scalar) -> Scalar:
+    pos = x > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0)), 0.0)
+
+
+def safe_div(num: Scalar, den: Scalar, ok: Bool[Array, ""], fill=0.0) -> Scalar:
+    return jnp.where(ok, num / jnp.where(ok, den, 1.0), fill)
+
+
+def unit_normal(dim: int, dtype) -> Vec:
+    return jnp.zeros(dim, dtype).at[-1].set(1.0)
+
+
+# --------------------------------------------------------------------------------------------------
+# The contact matrix in blocks.
+
+
+class Blocks(NamedTuple):
+    """`C` split in the frame `(t..., n)`: tangential block `K`, coupling `c = (C n)_tau`,
+    `cnn = (C n, n)`; `kinv_c = K^-1 c`; `schur = cnn - c K^-1 c = 1 / s_n` with `s = C^-1 n`."""
+
+    K: TanMat
+    c: TanVec
+    cnn: Scalar
+    kinv_c: TanVec
+    schur: Scalar
+
+
+def blocks(C: Mat) -> Blocks:
+    K = C[:-1, :-1]
+    c = C[:-1, -1]
+    cnn = C[-1, -1]
+    kinv_c = jnp.linalg.solve(K, c)
+    schur = cnn - jnp.dot(c, kinv_c)
+    return Blocks(K, c, cnn, kinv_c, schur)
+
+
+def stick_possible(bl: Blocks, mu: Scalar) -> Bool[Array, ""]:
+    """Friction can hold the contact on the line of no slip iff `|K^-1 c| <= mu` (NOTES trap 2).
+
+    Equality counts as stick; a relative allowance of a few ulps keeps the decision from flickering on
+    rounding when the data sit exactly on the boundary.
+    """
+    r = safe_norm(bl.kinv_c)
+    eps = jnp.finfo(r.dtype).eps
+    return r <= mu * (1 + 16 * eps) + 16 * eps * r
+
+
+def _resume_lambda_2d(K: TanMat, c: TanVec, mu: Scalar, iters: int = 40) -> Scalar:
+    """The unique `lambda > 0` with `|(lambda E + mu K)^-1 c| = 1` (NOTES trap 3), for a 2x2 `K`.
+
+    `g(lambda) = 1 / |x(lambda)| - 1`, `x = (lambda E + mu K)^-1 c`, is increasing and concave in
+    `lambda` (the secular function of trust-region methods), so Newton's method started to the left of
+    the root never overshoots and converges monotonically. The start `max(|c| - mu tr K, 0)` is to the
+    left because `mu K <= mu tr(K) E`. With `mu = 0` it is the root itself. The iteration runs without
+    gradients; one last Newton step with gradients gives the implicit-function derivative.
+    """
+
+    def g_and_slope(lam, K, c, mu):
+        m00 = lam + mu * K[0, 0]
+        m11 = lam + mu * K[1, 1]
+        m01 = mu * K[0, 1]
+        det = m00 * m11 - m01 * m01
+        x0 = (m11 * c[0] - m01 * c[1]) / det
+        x1 = (m00 * c[1] - m01 * c[0]) / det
+        # M^-1 x
+        y0 = (m11 * x0 - m01 * x1) / det
+        y1 = (m00 * x1 - m01 * x0) / det
+        nx2 = x0 * x0 + x1 * x1
+        nx = jnp.sqrt(nx2)
+        g = 1.0 / nx - 1.0
+        slope = (x0 * y0 + x1 * y1) / (nx2 * nx)
+        return g, slope
+
+    Ks, cs, mus = jax.lax.stop_gradient((K, c, mu))
+    lam0 = jnp.maximum(jnp.sqrt(jnp.sum(cs * cs)) - mus * jnp.trace(Ks), 0.0)
+
+    def body(_, lam):
+        g, slope = g_and_slope(lam, Ks, cs, mus)
+        return jnp.maximum(lam - g / slope, lam)
+
+    lam = jax.lax.fori_loop(0, iters, body, lam0)
+    lam = jax.lax.stop_gradient(lam)
+    g, slope = g_and_slope(lam, K, c, mu)
+    return lam - g / jax.lax.stop_gradient(slope)
+
+
+def resume_direction(bl: Blocks, mu: Scalar, possible: Bool[Array, ""]) -> TanVec:
+    """The direction `theta0` in which slip resumes when stick is impossible (condition 3.6).
+
+    `theta0` is the unit vector with `(C (n - mu theta0))_tau = lambda theta0`, `lambda > 0`: then
+    `d theta / dp = 0` and `d |V_tau| / dp = lambda > 0`. Writing the condition as
+    `(lambda E + mu K) theta0 = c` gives `theta0 = (lambda E + mu K)^-1 c` with `|theta0| = 1`, which
+    has exactly one root `lambda > 0`, and it exists exactly when `|K^-1 c| > mu` (NOTES trap 3). In 2-D
+    this is slip reversal, `theta0 = sign(c)`. Where stick is possible the value is unused and computed
+    on safe stand-in data so that no NaN reaches a gradient.
+    """
+    tan = bl.c.shape[0]
+    if tan == 1:
+        s = jnp.where(possible, 1.0, jnp.sign(bl.c[0]))
+        return jnp.reshape(s, (1,)).astype(bl.c.dtype)
+    # Stand-in data for the untaken branch: c = K e1 (mu + 1) has |K^-1 c| = mu + 1 > mu.
+    c_safe = jnp.where(possible, bl.K[:, 0] * (mu + 1.0), bl.c)
+    lam = _resume_lambda_2d(bl.K, c_safe, mu)
+    M = lam * jnp.eye(2, dtype=bl.K.dtype) + mu * bl.K
+    x = jnp.linalg.solve(M, c_safe)
+    return x / safe_norm(x)
+
+
+# --------------------------------------------------------------------------------------------------
+# Points and linear phases.
+
+
+class Point(NamedTuple):
+    """A point of the impulse path: the impulse `I` (its last component is `p = I_n`), the normal work
+    `W` and the energy change `E` accumulated from the start of the collision."""
+
+    I: Vec
+    W: Scalar
+    E: Scalar
+
+    @property
+    def p(self) -> Scalar:
+        return self.I[-1]
+
+
+class Phase(NamedTuple):
+    """A phase with fixed impulse direction `d` (with `d_n = 1`), from `start` over `length >= 0`
+    (`inf` for the last phase)."""
+
+    start: Point
+    V: Vec  # relative velocity at the start
+    d: Vec
+    b: Vec  # C d
+    Z: Scalar  # Z at the start, V . d
+    phi: Scalar  # (d, C d)
+    length: Scalar
+
+
+def make_phase(C: Mat, v: Vec, start: Point, d: Vec, length: Scalar) -> Phase:
+    V = v + C @ start.I
+    b = C @ d
+    return Phase(start, V, d, b, jnp.dot(V, d), jnp.dot(d, b), length)
+
+
+def at(ph: Phase, x: Scalar) -> Point:
+    """The path point at offset `x` (a finite value) into the phase."""
+    s = ph.start
+    vn = ph.V[-1]
+    return Point(
+        s.I + ph.d * x,
+        s.W + vn * x + 0.5 * ph.b[-1] * x * x,
+        s.E + ph.Z * x + 0.5 * ph.phi * x * x,
+    )
+
+
+class Found(NamedTuple):
+    """A milestone's offset into a phase and whether the phase contains it."""
+
+    x: Scalar
+    ok: Bool[Array, ""]
+
+
+def _inside(x, ph: Phase) -> Bool[Array, ""]:
+    return (x >= 0) & (x <= ph.length)
+
+
+def find_increasing_root(f_a: Scalar, slope: Scalar, ph: Phase) -> Found:
+    """First zero of the linear `f_a + slope x` crossing upwards; `x = 0` if already non-negative."""
+    up = slope > 0
+    x = jnp.where(f_a >= 0, 0.0, safe_div(-f_a, slope, up & (f_a < 0), jnp.inf))
+    return Found(jnp.where(jnp.isfinite(x), x, 0.0), _inside(x, ph) & jnp.isfinite(x))
+
+
+def find_compression_end(ph: Phase) -> Found:
+    """`V_n = 0` (`I1`)."""
+    return find_increasing_root(ph.V[-1], ph.b[-1], ph)
+
+
+def find_min_energy(ph: Phase) -> Found:
+    """`Z = 0` (`I0`, Theorem 1)."""
+    return find_increasing_root(ph.Z, ph.phi, ph)
+
+
+def _quadratic_after_anchor(F_a, dF_a, curv, target, ph: Phase) -> Found:
+    """The root of `F_a + dF_a x + curv x^2/2 = target` on the increasing branch (`dF_a >= 0`)."""
+    delta = jnp.maximum(target - F_a, 0.0)
+    disc = dF_a * dF_a + 2.0 * curv * delta
+    den = dF_a + safe_sqrt(disc)
+    ok = (disc >= 0) & (den > 0)
+    x = safe_div(2.0 * delta, den, ok, 0.0)
+    return Found(x, ok & _inside(x, ph))
+
+
+def _quadratic_before_anchor(F_a, dF_a, curv, target, ph: Phase) -> Found:
+    """The root of `F_a + dF_a x + curv x^2/2 = target` on the decreasing branch (`dF_a < 0`)."""
+    delta = jnp.minimum(target - F_a, 0.0)
+    disc = dF_a * dF_a + 2.0 * curv * delta
+    den = dF_a - safe_sqrt(disc)
+    ok = (disc >= 0) & (den < 0)
+    x = safe_div(2.0 * delta, den, ok, 0.0)
+    return Found(x, ok & _inside(x, ph))
+
+
+def find_anchored_end(
+    ph: Phase,
+    which: str,
+    anchor: Point,
+    coefficient: Scalar,
+) -> Found:
+    """The end of an energetic rule on a phase.
+
+    `which = "W"` (Stronge, anchor `I1`, `F = W`, `F' = V_n`) or `"E"` (Ivanov, anchor `I0`, `F = E`,
+    `F' = Z`). The end is where `F = (1 - eta^2) F(anchor)`; on the anchor's own phase
+    `F - F(anchor) = F'' (p - p_anchor)^2 / 2`, so the end is `p_anchor + eta sqrt(-2 F(anchor) / F'')`,
+    linear in `eta` (no double root at `eta = 0`, NOTES trap 8). A negative `eta` (Ivanov only) ends
+    before the anchor.
+    """
+    if which == "W":
+        F_a, dF_a, curv, F_anc = ph.start.W, ph.V[-1], ph.b[-1], anchor.W
+    else:
+        F_a, dF_a, curv, F_anc = ph.start.E, ph.Z, ph.phi, anchor.E
+    target = (1.0 - coefficient * coefficient) * F_anc
+    x_anc = anchor.p - ph.start.p
+    anchor_here = (x_anc >= 0) & (x_anc <= ph.length)
+    reach = safe_sqrt(safe_div(-2.0 * F_anc, curv, curv > 0, 0.0))
+    x_own = x_anc + coefficient * reach
+    own = Found(jnp.where(anchor_here, x_own, 0.0), anchor_here & _inside(x_own, ph))
+    after = _quadratic_after_anchor(F_a, dF_a, curv, target, ph)
+    before = _quadratic_before_anchor(F_a, dF_a, curv, target, ph)
+    past_anchor = x_anc < 0
+    use_after = past_anchor & (coefficient >= 0)
+    use_before = (~past_anchor) & (~anchor_here) & (coefficient < 0)
+    x = jnp.where(anchor_here, own.x, jnp.where(use_after, after.x, before.x))
+    ok = jnp.where(anchor_here, own.ok, (use_after & after.ok) | (use_before & before.ok))
+    return Found(x, ok)
+
+
+def find_end(ph: Phase, rule: AbstractRule, v: Vec, I1: Point, I0: Point) -> Found:
+    """The end of the collision under `rule` on a phase, given the compression end `I1` and the energy
+    minimum `I0` (both already located)."""
+    k = rule.coefficient
+    if isinstance(rule, Newton):
+        level = -k * v[-1]
+        return find_increasing_root(ph.V[-1] - level, ph.b[-1], ph)
+    if isinstance(rule, Poisson):
+        x = jnp.maximum((1.0 + k) * I1.p - ph.start.p, 0.0)
+        return Found(x, x <= ph.length)
+    if isinstance(rule, Stronge):
+        return find_anchored_end(ph, "W", I1, k)
+    if isinstance(rule, Ivanov):
+        return find_anchored_end(ph, "E", I0, k)
+    raise TypeError(f"unknown restitution rule {type(rule).__name__}")
+
+
+def first_of(ph1: Phase, f1: Found, ph2: Phase, f2: Found) -> Point:
+    """The milestone from phase 1 if it lies there, else from phase 2."""
+    p1 = at(ph1, f1.x)
+    p2 = at(ph2, f2.x)
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(f1.ok, a, b), p1, p2)
+
+
+# --------------------------------------------------------------------------------------------------
+# The two-phase closed form.
+
+
+def after_stick_direction(bl: Blocks, mu: Scalar) -> tuple[Vec, Bool[Array, ""]]:
+    """The impulse direction once slip has stopped: along the line of no slip `s / s_n` if friction
+    can hold, otherwise `n - mu theta0` (slip resumed, condition 3.6). Returns `(d, can_stick)`."""
+    possible = stick_possible(bl, mu)
+    theta0 = resume_direction(bl, mu, possible)
+    d_stick = jnp.concatenate([-bl.kinv_c, jnp.ones((1,), bl.c.dtype)])
+    d_slip = jnp.concatenate([-mu * theta0, jnp.ones((1,), bl.c.dtype)])
+    return jnp.where(possible, d_stick, d_slip), possible
+
+
+class Path(NamedTuple):
+    """The milestones of a solved path."""
+
+    I1: Point
+    I0: Point
+    end: Point
+    p_stick: Scalar  # inf if slip does not stop (on the path extended indefinitely)
+    can_stick: Bool[Array, ""]  # whether the phase after p_stick is stick (else resumed slip)
+
+
+def initial_slip(v: Vec, mu: Scalar) -> tuple[Scalar, TanVec, Vec]:
+    """`|V_tau-|`, the slip direction `theta` (0 without slip) and `d = n - mu theta`."""
+    vt = v[:-1]
+    speed = safe_norm(vt)
+    slipping = speed > 0
+    theta = jnp.where(slipping, vt / jnp.where(slipping, speed, 1.0), 0.0)
+    d = jnp.concatenate([-mu * theta, jnp.ones((1,), v.dtype)])
+    return speed, theta, d
+
+
+def turn_rate(C: Mat, v: Vec, mu: Scalar) -> Scalar:
+    """`|d theta / dp| |V_tau|` at the start: the part of `(C (n - mu theta))_tau` normal to `theta`
+    (2.8). Zero when the slip direction cannot turn (2-D, no slip, or an invariant direction)."""
+    if C.shape[0] == 2:
+        return jnp.zeros((), C.dtype)
+    _, theta, d = initial_slip(v, mu)
+    bt = (C @ d)[:-1]
+    return jnp.abs(bt[0] * theta[1] - bt[1] * theta[0])
+
+
+def closed_form_path(C: Mat, v: Vec, mu: Scalar, rule: AbstractRule) -> Path:
+    """The exact path of a contact whose slip direction does not turn (module docstring)."""
+    dim = C.shape[0]
+    dtype = C.dtype
+    bl = blocks(C)
+    speed, theta, d1 = initial_slip(v, mu)
+    b1 = C @ d1
+    rate = jnp.dot(b1[:-1], theta)
+    slipping = speed > 0
+    decel = slipping & (rate < 0)
+    if dim == 3:
+        # Without friction the direction of V_tau never matters; it need not stay fixed either, so
+        # "slip stops" is only claimed when V_tau really passes through 0 (c parallel to theta).
+        bt = b1[:-1]
+        cross = jnp.abs(bt[0] * theta[1] - bt[1] * theta[0])
+        straight = cross <= 64 * jnp.finfo(dtype).eps * (safe_norm(bt) + jnp.abs(rate))
+        decel = decel & (straight | (mu > 0))
+    L1 = jnp.where(decel, safe_div(speed, -rate, decel), jnp.where(slipping, jnp.inf, 0.0))
+    start = Point(jnp.zeros(dim, dtype), jnp.zeros((), dtype), jnp.zeros((), dtype))
+    ph1 = make_phase(C, v, start, d1, L1)
+    stops = jnp.isfinite(L1)
+    P1 = at(ph1, jnp.where(stops, L1, 0.0))
+    d2, can_stick = after_stick_direction(bl, mu)
+    ph2 = make_phase(C, v, P1, d2, jnp.asarray(jnp.inf, dtype))
+
+    I1 = first_of(ph1, find_compression_end(ph1), ph2, find_compression_end(ph2))
+    I0 = first_of(ph1, find_min_energy(ph1), ph2, find_min_energy(ph2))
+    end = first_of(ph1, find_end(ph1, rule, v, I1, I0), ph2, find_end(ph2, rule, v, I1, I0))
+    return Path(I1, I0, end, L1, can_stick)
+
+
+def frictionless_path(C: Mat, v: Vec, rule: AbstractRule) -> Path:
+    """`mu = 0` known statically: one phase along `n`, no friction machinery at all."""
+    dim = C.shape[0]
+    dtype = C.dtype
+    n = unit_normal(dim, dtype)
+    start = Point(jnp.zeros(dim, dtype), jnp.zeros((), dtype), jnp.zeros((), dtype))
+    ph = make_phase(C, v, start, n, jnp.asarray(jnp.inf, dtype))
+    I1 = at(ph, find_compression_end(ph).x)
+    I0 = I1
+    end = at(ph, find_end(ph, rule, v, I1, I0).x)
+    return Path(I1, I0, end, jnp.asarray(jnp.inf, dtype), jnp.asarray(False))

@@ -1,0 +1,204 @@
+"""Restitution rules: where a collision with friction ends.
+
+Each rule is a final `equinox.Module` whose coefficient is a differentiable array leaf, so a rule can be
+vmapped over and differentiated with respect to its coefficient. The rule only states *what* it tracks
+and *which value ends the collision*; the path machinery (`_closed_form.py`, `_slip_ode.py`) finds where
+along the impulse path that value is reached.
+
+Notation (the paper's): `p = I_n` the normal impulse, `I1` the end of compression (`V_n = 0`), `I0` the
+kinetic-energy minimum (`Z = V_n - mu |V_tau| = 0`, Theorem 1), `I2` the end of the collision,
+`W(p) = integral of V_n dI_n` the work of the normal reaction and `E(p) = T(p) - T-` the energy change
+along the path.
+"""
+
+import abc
+from typing import ClassVar
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, ArrayLike, Float
+
+from ._custom_types import Scalar
+
+
+def _is_concrete(x) -> bool:
+    try:
+        np.asarray(x)
+    except Exception:  # a tracer
+        return False
+    return True
+
+
+class AbstractRule(eqx.Module):
+    """Base class of the restitution rules (abstract).
+
+    Concrete rules: [`jaximpact.Newton`][], [`jaximpact.Poisson`][], [`jaximpact.Stronge`][],
+    [`jaximpact.Ivanov`][]. Each has one field, `coefficient`, an array leaf.
+    """
+
+    coefficient: eqx.AbstractVar[Float[Array, "..."]]
+
+    #: the closed interval of admissible coefficients
+    bounds: ClassVar[tuple[float, float]] = (0.0, 1.0)
+    #: the name of the rule in tables and on the command line
+    name: ClassVar[str] = ""
+    #: the paper's equation that defines the rule
+    equation: ClassVar[str] = ""
+    #: the name of the coefficient
+    symbol: ClassVar[str] = ""
+
+    def __check_init__(self):
+        c = self.coefficient
+        if _is_concrete(c):
+            arr = np.asarray(c)
+            lo, hi = self.bounds
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(
+                    f"{type(self).__name__}: the coefficient {self.symbol} must be finite, got {arr}."
+                )
+            if np.any(arr < lo) or np.any(arr > hi):
+                raise ValueError(
+                    f"{type(self).__name__}: the coefficient {self.symbol} must lie in [{lo}, {hi}] "
+                    f"(eq {self.equation}), got {arr}. Pass a value in that range."
+                )
+
+    @abc.abstractmethod
+    def describe(self) -> str:
+        """A one-line human description of the rule."""
+
+
+def _as_coefficient(x: ArrayLike) -> Scalar:
+    x = jnp.asarray(x)
+    if not jnp.issubdtype(x.dtype, jnp.floating):
+        x = x.astype(jnp.result_type(float))
+    return x
+
+
+class Newton(AbstractRule):
+    """Newton's kinematic rule (1.5): the collision ends when `V_n+ = -e V_n-`.
+
+    The end is the first upward crossing of `V_n = e |V_n-|`. With friction and a turning slip direction
+    this rule can create energy (the paper's rod example, section 3.2: Delta T = +9/175 for e = 0.8).
+
+    **Arguments:**
+
+    - `e`: the kinematic coefficient of restitution, in [0, 1].
+    """
+
+    coefficient: Float[Array, "..."] = eqx.field(converter=_as_coefficient)
+    name: ClassVar[str] = "newton"
+    equation: ClassVar[str] = "1.5"
+    symbol: ClassVar[str] = "e"
+
+    def __init__(self, e: ArrayLike):
+        self.coefficient = e
+
+    @property
+    def e(self):
+        return self.coefficient
+
+    def describe(self) -> str:
+        return "Newton's kinematic rule (1.5): V_n+ = -e V_n-"
+
+
+class Poisson(AbstractRule):
+    """Poisson's kinetic rule (1.4): the collision ends at `I2 = (1 + kappa) I1`.
+
+    For `kappa <= 1` the energy never increases (the corollary of Theorem 2).
+
+    **Arguments:**
+
+    - `kappa`: the kinetic coefficient of restitution, in [0, 1].
+    """
+
+    coefficient: Float[Array, "..."] = eqx.field(converter=_as_coefficient)
+    name: ClassVar[str] = "poisson"
+    equation: ClassVar[str] = "1.4"
+    symbol: ClassVar[str] = "kappa"
+
+    def __init__(self, kappa: ArrayLike):
+        self.coefficient = kappa
+
+    @property
+    def kappa(self):
+        return self.coefficient
+
+    def describe(self) -> str:
+        return "Poisson's kinetic rule (1.4): I2 = (1 + kappa) I1"
+
+
+class Stronge(AbstractRule):
+    """Stronge's energetic rule (4.3): the work of the normal reaction in restitution is
+    `eta*^2` times minus its work in compression.
+
+    The collision ends where `W(I2) - W(I1) = -eta*^2 W(I1)`, `W = integral of V_n dI_n` carried through
+    every phase of the path.
+
+    **Arguments:**
+
+    - `eta`: the energetic coefficient `eta*`, in [0, 1].
+    """
+
+    coefficient: Float[Array, "..."] = eqx.field(converter=_as_coefficient)
+    name: ClassVar[str] = "stronge"
+    equation: ClassVar[str] = "4.3"
+    symbol: ClassVar[str] = "eta*"
+
+    def __init__(self, eta: ArrayLike):
+        self.coefficient = eta
+
+    @property
+    def eta(self):
+        return self.coefficient
+
+    def describe(self) -> str:
+        return "Stronge's energetic rule (4.3): -W(I1..I2) = eta*^2 W(0..I1)"
+
+
+class Ivanov(AbstractRule):
+    """Ivanov's energy coefficient (4.1): `T+ - T0 = eta^2 (T- - T0)`, `T0` the minimum of the kinetic
+    energy along the impulse path (where `Z = 0`, Theorem 1).
+
+    For `eta >= 0` the collision ends after the energy minimum `I0`; a negative `eta` (allowed in
+    [-1, 1], as in the paper's section 4 after (4.8)) ends it before `I0`, so that the energy decreases
+    over the whole collision. For a constant slip direction the rule reduces to (4.8):
+    `eta = -(V+, I') / (V-, I')`.
+
+    **Arguments:**
+
+    - `eta`: the energy coefficient, in [-1, 1].
+    """
+
+    coefficient: Float[Array, "..."] = eqx.field(converter=_as_coefficient)
+    bounds: ClassVar[tuple[float, float]] = (-1.0, 1.0)
+    name: ClassVar[str] = "ivanov"
+    equation: ClassVar[str] = "4.1"
+    symbol: ClassVar[str] = "eta"
+
+    def __init__(self, eta: ArrayLike):
+        self.coefficient = eta
+
+    @property
+    def eta(self):
+        return self.coefficient
+
+    def describe(self) -> str:
+        return "Ivanov's energy rule (4.1): T+ - T0 = eta^2 (T- - T0)"
+
+
+RULES: dict[str, type[AbstractRule]] = {
+    "newton": Newton,
+    "poisson": Poisson,
+    "stronge": Stronge,
+    "ivanov": Ivanov,
+}
+
+
+def rule_from_name(name: str, coefficient: ArrayLike) -> AbstractRule:
+    """Build a rule from its name (`newton`, `poisson`, `stronge`, `ivanov`) and coefficient."""
+    try:
+        cls = RULES[name.lower()]
+    except KeyError:
+        raise ValueError(f"unknown rule {name!r}: expected one of {', '.join(RULES)}") from None
+    return cls(coefficient)

@@ -1,0 +1,282 @@
+"""The 3-D slip phase whose direction turns, integrated with diffrax.
+
+While `V_tau != 0` the impulse obeys `dI/dp = n - mu theta`, `theta = V_tau / |V_tau|` (1.3), and the
+slip direction turns at the rate `d theta / dp ~ 1 / |V_tau|` (2.8): singular at stick. We integrate
+instead in the regularised variable `s` with `dp / ds = |V_tau|` (NOTES trap 1):
+
+    dI/ds = n |V_tau| - mu V_tau,      V = V- + C I (2.3),
+    dW/ds = V_n |V_tau|,               dE/ds = (V_n - mu |V_tau|) |V_tau| = Z |V_tau|.
+
+This vector field holds no `1 / |V_tau|` and is smooth while `V_tau != 0`: near stick `|V_tau|` decays
+exponentially in `s` at the finite rate `-(b, theta)`, so the integrator neither chatters nor steps past
+the stick point (in `s` the path only approaches it). The solve stops where `|V_tau|` falls to
+`stick_tol * |V-|` and the last sliver is closed analytically along the current direction; the error of
+that closure is `O(stick_tol * |V-|)` times the remaining turn of `theta`, which itself decays there.
+
+The state is made dimensionless by `|V-|` and `tr(C) / dim`, so tolerances are relative to the data's
+own scale (NOTES trap 11). Each milestone is a separate smooth solve with two events (the milestone's
+own condition, then stick), so no sign or norm discontinuity is ever inside a vector field (diffrax
+issue 729) and two conditions of one solve never race (diffrax issue 639: the milestone is first in
+pytree order, and a stick that a milestone's step overtook is seen at the next start).
+
+Milestones, in order: `I1` (`V_n = 0`), `I0` (`Z = 0`), and the rule's end from the latest milestone
+before it. What the slip phase does not reach (it stuck first) is located on the following linear phase
+by `_closed_form`.
+"""
+
+from typing import NamedTuple
+
+import diffrax as dfx
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import optimistix as optx
+from jaxtyping import Array, Bool, Float, Int
+
+from ._closed_form import (
+    Path,
+    Point,
+    after_stick_direction,
+    at,
+    blocks,
+    find_compression_end,
+    find_end,
+    find_min_energy,
+    make_phase,
+    safe_div,
+    safe_norm,
+)
+from ._custom_types import Mat, Scalar, Vec
+from ._restitution import AbstractRule, Ivanov, Newton, Poisson, Stronge
+
+
+class OdeOptions(eqx.Module):
+    """Accuracy options of the slip-phase integration (see [`jaximpact.solve`][])."""
+
+    solver: dfx.AbstractAdaptiveSolver
+    rtol: Float[Array, ""] | float
+    atol: Float[Array, ""] | float
+    max_steps: int = eqx.field(static=True)
+    stick_tol: Float[Array, ""] | float
+    adjoint: dfx.AbstractAdjoint
+
+
+class StageResult(NamedTuple):
+    y: Float[Array, " 8"]  # dimensionless (I, W, E, V)
+    hit: Bool[Array, ""]  # the milestone's condition fired
+    stick: Bool[Array, ""]  # the stick condition fired (and the milestone's did not)
+    steps: Int[Array, ""]
+    failed: Int[Array, ""]  # 0 ok, 1 max steps, 2 other failure
+
+
+def _velocity(y, args):
+    # V is carried in the state, not recomputed as V- + C I: near stick V_tau is tiny, and the
+    # difference of O(1) numbers would leave it only absolute precision (the stick event could then
+    # not be located to a relative tolerance).
+    return y[5:8]
+
+
+def _vector_field(s, y, args):
+    mu = args["mu"]
+    V = y[5:8]
+    vt = V[:2]
+    w = safe_norm(vt)
+    dI = jnp.concatenate([-mu * vt, w[None]])
+    dV = args["C"] @ dI
+    return jnp.concatenate([dI, (V[2] * w)[None], ((V[2] - mu * w) * w)[None], dV])
+
+
+def _target(t, y, args, **kwargs):
+    """A milestone condition written as one linear form `a . (V_n, |V_tau|, p, W, E) + a0`, so one
+    compiled solve serves every milestone and rule."""
+    V = _velocity(y, args)
+    w = safe_norm(V[:2])
+    a = args["a"]
+    return a[0] * V[2] + a[1] * w + a[2] * y[2] + a[3] * y[3] + a[4] * y[4] + a[5]
+
+
+def _stick(t, y, args, **kwargs):
+    V = _velocity(y, args)
+    return args["delta"] - safe_norm(V[:2])
+
+
+def _stage(y0, a, active, Cn, vn, mu, opts: OdeOptions) -> StageResult:
+    dtype = y0.dtype
+    args = dict(C=Cn, v=vn, mu=mu, a=a, delta=jnp.asarray(opts.stick_tol, dtype))
+    eps = jnp.finfo(dtype).eps
+    root_tol = jnp.maximum(jnp.asarray(opts.rtol, dtype) * 1e-2, 1024 * eps)
+    event = dfx.Event(
+        (_target, _stick),
+        root_finder=optx.Newton(rtol=root_tol, atol=root_tol),
+        direction=True,
+    )
+    # An inactive stage is a zero-length solve: no steps, y unchanged, no event.
+    t1 = jnp.where(active, jnp.asarray(1e12, dtype), 0.0)
+    sol = dfx.diffeqsolve(
+        dfx.ODETerm(_vector_field),
+        opts.solver,
+        t0=jnp.zeros((), dtype),
+        t1=t1,
+        dt0=None,
+        y0=y0,
+        args=args,
+        saveat=dfx.SaveAt(t1=True),
+        stepsize_controller=dfx.PIDController(rtol=opts.rtol, atol=opts.atol),
+        event=event,
+        max_steps=opts.max_steps,
+        adjoint=opts.adjoint,
+        throw=False,
+    )
+    y = sol.ys[-1]  # pyright: ignore
+    hit_t, hit_s = sol.event_mask  # pyright: ignore
+    hit = active & hit_t
+    stick = active & hit_s & (~hit_t)
+    res = sol.result
+    ok = (res == dfx.RESULTS.successful) | (res == dfx.RESULTS.event_occurred)
+    failed = jnp.where(ok, 0, jnp.where(res == dfx.RESULTS.max_steps_reached, 1, 2))
+    failed = jnp.where(active, failed, 0)
+    return StageResult(y, hit, stick, sol.stats["num_steps"], failed)  # pyright: ignore
+
+
+def _close_sliver(y, Cn, vn, mu):
+    """From `|V_tau| = stick_tol` to `V_tau = 0` along the current direction (exact to first order in
+    the remaining turn of theta)."""
+    V = y[5:8]
+    vt = V[:2]
+    w = safe_norm(vt)
+    theta = jnp.where(w > 0, vt / jnp.where(w > 0, w, 1.0), 0.0)
+    d = jnp.concatenate([-mu * theta, jnp.ones((1,), y.dtype)])
+    b = Cn @ d
+    rate = jnp.dot(b[:2], theta)
+    dp = safe_div(w, -rate, rate < 0, 0.0)
+    Z = V[2] - mu * w
+    phi = jnp.dot(d, b)
+    I = y[:3] + d * dp
+    W = y[3] + (V[2] + 0.5 * b[2] * dp) * dp
+    E = y[4] + (Z + 0.5 * phi * dp) * dp
+    return jnp.concatenate([I, W[None], E[None], vn + Cn @ I])
+
+
+def _to_point(y, iscale, wscale) -> Point:
+    return Point(y[:3] * iscale, y[3] * wscale, y[4] * wscale)
+
+
+def _to_state(pt: Point, iscale, wscale, Cn, vn):
+    I = pt.I / iscale
+    return jnp.concatenate([I, (pt.W / wscale)[None], (pt.E / wscale)[None], vn + Cn @ I])
+
+
+def _end_form(rule: AbstractRule, vn, I1y, I0y, dtype):
+    """The end condition `a . (V_n, |V_tau|, p, W, E) + a0`, increasing through zero at the end, in
+    dimensionless units, given the (dimensionless) states at `I1` and `I0`."""
+    k = rule.coefficient
+    z = jnp.zeros((), dtype)
+    one = jnp.ones((), dtype)
+    if isinstance(rule, Newton):
+        return jnp.stack([one, z, z, z, z, k * vn[2]])
+    if isinstance(rule, Poisson):
+        return jnp.stack([z, z, one, z, z, -(1.0 + k) * I1y[2]])
+    if isinstance(rule, Stronge):
+        return jnp.stack([z, z, z, one, z, -(1.0 - k * k) * I1y[3]])
+    if isinstance(rule, Ivanov):
+        target = (1.0 - k * k) * I0y[4]
+        sgn = jnp.where(k >= 0, one, -one)
+        return jnp.stack([z, z, z, z, sgn, -sgn * target])
+    raise TypeError(f"unknown restitution rule {type(rule).__name__}")
+
+
+def _form_value(a, y, Cn, vn):
+    V = y[5:8]
+    w = safe_norm(V[:2])
+    return a[0] * V[2] + a[1] * w + a[2] * y[2] + a[3] * y[3] + a[4] * y[4] + a[5]
+
+
+def _where_point(c, a: Point, b: Point) -> Point:
+    return jax.tree_util.tree_map(lambda x, y: jnp.where(c, x, y), a, b)
+
+
+def ode_path(
+    C: Mat,
+    v: Vec,
+    mu: Scalar,
+    rule: AbstractRule,
+    opts: OdeOptions,
+    active: Bool[Array, ""] | bool = True,
+) -> tuple[Path, Int[Array, ""], Int[Array, ""]]:
+    """The path of a 3-D contact whose slip direction turns: the slip phase integrated, the phase after
+    stick (stick, or slip resumed along `theta0`) in closed form.
+
+    `active = False` makes every solve zero-length (the rows of a vmapped batch that take the closed
+    form must not keep the batch's while loop running); the result is then finite and meaningless.
+
+    **Returns:** `(path, num_steps, failed)` with `failed` 0 (fine), 1 (max steps) or 2 (other).
+    """
+    dtype = C.dtype
+    vscale = safe_norm(v)
+    cscale = jnp.trace(C) / 3.0
+    Cn = C / cscale
+    vn = v / vscale
+    iscale = vscale / cscale
+    wscale = vscale * vscale / cscale
+    inf = jnp.asarray(jnp.inf, dtype)
+
+    z = jnp.zeros((), dtype)
+    one = jnp.ones((), dtype)
+    y_start = jnp.concatenate([jnp.zeros(5, dtype), vn])
+
+    # Stage 0: end of compression, V_n = 0.
+    a0 = jnp.stack([one, z, z, z, z, z])
+    r0 = _stage(y_start, a0, jnp.asarray(active), Cn, vn, mu, opts)
+    # Stage 1: energy minimum, Z = V_n - mu |V_tau| = 0, from I1 (there Z = -mu |V_tau| < 0).
+    a1 = jnp.stack([one, -mu, z, z, z, z])
+    r1 = _stage(r0.y, a1, r0.hit, Cn, vn, mu, opts)
+
+    # The phase after stick, if the slip phase has already stopped: the milestones it did not reach.
+    stuck01 = r0.stick | r1.stick
+    y_stick01 = _close_sliver(jnp.where(r0.stick, r0.y, r1.y), Cn, vn, mu)
+    bl = blocks(C)
+    d2, can_stick = after_stick_direction(bl, mu)
+    tail01 = make_phase(C, v, _to_point(y_stick01, iscale, wscale), d2, inf)
+    I1 = _where_point(
+        r0.hit, _to_point(r0.y, iscale, wscale), at(tail01, find_compression_end(tail01).x)
+    )
+    I0 = _where_point(
+        r1.hit, _to_point(r1.y, iscale, wscale), at(tail01, find_min_energy(tail01).x)
+    )
+    y_I1 = _to_state(I1, iscale, wscale, Cn, vn)
+    y_I0 = _to_state(I0, iscale, wscale, Cn, vn)
+
+    # Stage 2: the rule's end, from the latest checkpoint of the slip phase at which its condition has
+    # not yet been met. Stronge's W - W* and Ivanov's E - E* (eta >= 0) only rise once past their
+    # anchors (I1, I0); Ivanov's end for eta < 0 lies before I0, where E* - E rises.
+    a2 = _end_form(rule, vn, y_I1, y_I0, dtype)
+    h_start = _form_value(a2, y_start, Cn, vn)
+    h_I1 = _form_value(a2, r0.y, Cn, vn)
+    h_I0 = _form_value(a2, r1.y, Cn, vn)
+    h_stick = _form_value(a2, y_stick01, Cn, vn)
+    k = rule.coefficient
+    if isinstance(rule, Stronge):
+        start_ok, I1_ok, I0_ok, anchor_in_slip = False, True, True, r0.hit
+    elif isinstance(rule, Ivanov):
+        start_ok, I1_ok, I0_ok, anchor_in_slip = k < 0, k < 0, k >= 0, (r1.hit | (k < 0))
+    else:
+        start_ok, I1_ok, I0_ok, anchor_in_slip = True, True, True, jnp.asarray(True)
+    c_start = start_ok & (h_start <= 0)
+    c_I1 = I1_ok & r0.hit & (h_I1 <= 0)
+    c_I0 = I0_ok & r1.hit & (h_I0 <= 0)
+    end_in_tail01 = stuck01 & ((~anchor_in_slip) | (h_stick <= 0))
+    active2 = jnp.asarray(active) & (~end_in_tail01) & (c_start | c_I1 | c_I0)
+    y2 = jnp.where(c_I0, r1.y, jnp.where(c_I1, r0.y, y_start))
+    r2 = _stage(y2, a2, active2, Cn, vn, mu, opts)
+
+    stuck = stuck01 | r2.stick
+    y_stick = jnp.where(stuck01, y_stick01, _close_sliver(r2.y, Cn, vn, mu))
+    stick_point = _to_point(y_stick, iscale, wscale)
+    tail = make_phase(C, v, stick_point, d2, inf)
+    end_tail = at(tail, find_end(tail, rule, v, I1, I0).x)
+    end = _where_point(r2.hit, _to_point(r2.y, iscale, wscale), end_tail)
+
+    p_stick = jnp.where(stuck, stick_point.p, inf)
+    steps = r0.steps + r1.steps + r2.steps
+    failed = jnp.maximum(jnp.maximum(r0.failed, r1.failed), r2.failed)
+    return Path(I1, I0, end, p_stick, can_stick), steps, failed

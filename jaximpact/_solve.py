@@ -1,0 +1,390 @@
+"""`jaximpact.solve`: one contact, validated, solved on the cheapest exact path, assembled."""
+
+from typing import Literal
+
+import diffrax as dfx
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import ArrayLike, Float
+
+from ._closed_form import (
+    Path,
+    closed_form_path,
+    frictionless_path,
+    safe_div,
+    safe_norm,
+    safe_sqrt,
+    turn_rate,
+)
+from ._restitution import AbstractRule, _is_concrete
+from ._slip_ode import OdeOptions, ode_path
+from ._solution import Coefficients, Solution, Status
+
+PathChoice = Literal["auto", "closed_form", "ode"]
+
+
+def default_tolerances(dtype) -> dict[str, float]:
+    """The accuracy defaults for a dtype: float64 reaches about 1e-10 relative on the ODE path;
+    float32 about 1e-4 (see the README's accuracy table)."""
+    if jnp.dtype(dtype) == jnp.float64:
+        return dict(rtol=1e-10, atol=1e-12, stick_tol=1e-7)
+    return dict(rtol=1e-5, atol=1e-6, stick_tol=1e-3)
+
+
+def _float_dtype(*xs):
+    dt = jnp.result_type(*[jnp.asarray(x) for x in xs])
+    if not jnp.issubdtype(dt, jnp.floating):
+        dt = jnp.result_type(float)
+    return dt
+
+
+def _check_shapes(C, v):
+    if C.ndim != 2 or C.shape[0] != C.shape[1] or C.shape[0] not in (2, 3):
+        raise ValueError(
+            f"C must have shape (3, 3) (components ordered t1, t2, n) or (2, 2) for a planar contact "
+            f"(ordered t, n); got shape {C.shape}. For a batch, use jax.vmap over solve."
+        )
+    if v.shape != (C.shape[0],):
+        raise ValueError(
+            f"v_minus must have shape ({C.shape[0]},) to match C of shape {C.shape}; got {v.shape}."
+        )
+
+
+def _invalid_codes(C, v, mu, k, rule: AbstractRule):
+    """Per-contact validation, as an integer status (0 if fine). Traceable."""
+    dtype = C.dtype
+    eps = jnp.finfo(dtype).eps
+    finite = jnp.all(jnp.isfinite(C)) & jnp.all(jnp.isfinite(v)) & jnp.isfinite(k)
+    if mu is not None:
+        finite = finite & jnp.isfinite(mu)
+    cmax = jnp.max(jnp.abs(C))
+    sym = jnp.max(jnp.abs(C - C.T)) <= jnp.sqrt(eps) * cmax
+    Cs = 0.5 * (C + C.T)
+    # Sylvester's criterion on the leading minors.
+    m1 = Cs[0, 0]
+    m2 = Cs[0, 0] * Cs[1, 1] - Cs[0, 1] * Cs[1, 0]
+    pd = (m1 > 0) & (m2 > 0)
+    if C.shape[0] == 3:
+        pd = pd & (jnp.linalg.det(Cs) > 0)
+    lo, hi = rule.bounds
+    k_ok = (k >= lo) & (k <= hi)
+    mu_ok = jnp.asarray(True) if mu is None else mu >= 0
+    code = jnp.where(
+        ~finite,
+        Status.nonfinite_input._value,  # pyright: ignore
+        jnp.where(
+            ~sym,
+            Status.c_not_symmetric._value,  # pyright: ignore
+            jnp.where(
+                ~pd,
+                Status.c_not_positive_definite._value,  # pyright: ignore
+                jnp.where(
+                    ~mu_ok,
+                    Status.negative_mu._value,  # pyright: ignore
+                    jnp.where(~k_ok, Status.coefficient_out_of_range._value, 0),  # pyright: ignore
+                ),
+            ),
+        ),
+    )
+    return code
+
+
+_MESSAGES = {
+    int(Status.nonfinite_input._value): (  # pyright: ignore
+        "jaximpact.solve: an input is NaN or infinite (C, v_minus, mu or the rule's coefficient); "
+        "pass finite values"
+    ),
+    int(Status.c_not_symmetric._value): (  # pyright: ignore
+        "jaximpact.solve: argument C is not symmetric; pass the symmetric inverse effective mass "
+        "(eq 2.3), e.g. 0.5 * (C + C.T)"
+    ),
+    int(Status.c_not_positive_definite._value): (  # pyright: ignore
+        "jaximpact.solve: argument C is not positive definite; the inverse effective mass (eq 2.3) "
+        "of real bodies is SPD: check masses and inertia"
+    ),
+    int(Status.negative_mu._value): (  # pyright: ignore
+        "jaximpact.solve: argument mu is negative; the friction coefficient must be >= 0"
+    ),
+    int(Status.coefficient_out_of_range._value): (  # pyright: ignore
+        "jaximpact.solve: the rule's coefficient is out of range; e, kappa and eta* lie in [0, 1] "
+        "and Ivanov's eta in [-1, 1]"
+    ),
+}
+
+
+def _raise_eagerly(C, v, mu, k, rule):
+    """Concrete inputs: raise a clear ValueError before any work."""
+    code = int(np.asarray(_invalid_codes(C, v, mu, k, rule)))
+    if code:
+        raise ValueError(_MESSAGES[code])
+
+
+def solve(
+    C: Float[ArrayLike, "dim dim"],
+    v_minus: Float[ArrayLike, " dim"],
+    *,
+    mu: Float[ArrayLike, ""] | float | None,
+    rule: AbstractRule,
+    rtol: float | None = None,
+    atol: float | None = None,
+    solver: dfx.AbstractAdaptiveSolver | None = None,
+    max_steps: int = 4096,
+    stick_tol: float | None = None,
+    path: PathChoice = "auto",
+    adjoint: dfx.AbstractAdjoint | None = None,
+    throw: bool = True,
+) -> Solution:
+    """Solve one collision with Coulomb friction in impulse space.
+
+    The relative contact velocity is `V = V- + C I` (2.3). With the normal impulse `p = I_n` as the
+    independent variable the impulse slips with `dI_tau/dp = -mu theta` (1.3), sticks along the line of
+    no slip `s = C^-1 n` when friction can hold, or resumes slip in the fixed direction `theta0` of (3.6)
+    when it cannot; the collision ends where `rule` says.
+
+    Planar contacts, frictionless ones and 3-D contacts whose slip direction cannot turn (no initial
+    slip, `mu = 0`, or slip along an invariant direction) are solved in closed form; only a turning 3-D
+    slip phase is integrated (diffrax, with events), and everything after stick is closed form again.
+
+    **Arguments:**
+
+    - `C`: the inverse effective mass at the contact, symmetric positive definite, `(3, 3)` with
+        components ordered `(t1, t2, n)` or `(2, 2)` for a planar contact ordered `(t, n)`.
+    - `v_minus`: the relative contact velocity before impact, in the same frame (`V_n- < 0` approaches).
+    - `mu`: the friction coefficient (`>= 0`). `None` (or a Python `0`) states statically that the
+        contact is frictionless: no friction machinery is built.
+    - `rule`: [`jaximpact.Newton`][], [`jaximpact.Poisson`][], [`jaximpact.Stronge`][] or
+        [`jaximpact.Ivanov`][].
+    - `rtol`, `atol`: tolerances of the slip-phase integration, relative to the contact's own scale
+        (`|V-|` and `tr(C) / dim`). Defaults: `1e-10`, `1e-12` in float64; `1e-5`, `1e-6` in float32.
+    - `solver`: any adaptive diffrax solver (default `diffrax.Tsit5()`).
+    - `max_steps`: the step limit of each slip-phase solve.
+    - `stick_tol`: the slip speed, relative to `|V-|`, below which the slip phase is closed
+        analytically (default `1e-7` in float64, `1e-3` in float32).
+    - `path`: `"auto"` (cheapest exact path), `"closed_form"` (treat the slip direction as fixed: exact
+        only where it cannot turn), or `"ode"` (integrate every slip phase, planar ones included: for
+        checking the closed forms and timing them against the integrator).
+    - `adjoint`: the diffrax adjoint (default `RecursiveCheckpointAdjoint`, reverse mode); pass
+        `diffrax.ForwardMode()` to use `jax.jvp`/`jax.jacfwd` through an integrated path.
+    - `throw`: raise on bad input or solver failure (eagerly with a `ValueError` when the inputs are
+        concrete, through `equinox.error_if` under `jit`); with `throw=False` the failure is reported in
+        `status`, per row under `jax.vmap`, and the other rows are untouched.
+
+    **Returns:**
+
+    A [`jaximpact.Solution`][]. A separating or resting contact (`V_n- >= 0`) is no impact: zero
+    impulse, `V+ = V-`, status `no_impact`, coefficients NaN.
+    """
+    C = jnp.asarray(C)
+    v = jnp.asarray(v_minus)
+    frictionless = mu is None or (isinstance(mu, (int, float)) and float(mu) == 0.0)
+    dtype = _float_dtype(C, v) if frictionless else _float_dtype(C, v, mu)
+    C = C.astype(dtype)
+    v = v.astype(dtype)
+    _check_shapes(C, v)
+    muv = None if frictionless else jnp.asarray(mu, dtype)
+    if not frictionless and jnp.ndim(muv) != 0:
+        raise ValueError(
+            f"mu must be a scalar per contact (use jax.vmap for a batch); got {muv.shape}"
+        )
+    if not isinstance(rule, AbstractRule):
+        raise TypeError(
+            "rule must be one of jaximpact.Newton(e), Poisson(kappa), Stronge(eta), Ivanov(eta); "
+            f"got {type(rule).__name__}"
+        )
+    k = jnp.asarray(rule.coefficient, dtype)
+    if jnp.ndim(k) != 0:
+        raise ValueError(
+            "the rule's coefficient must be a scalar per contact (use jax.vmap for a batch)"
+        )
+    if path not in ("auto", "closed_form", "ode"):
+        raise ValueError(f"path must be 'auto', 'closed_form' or 'ode'; got {path!r}")
+    tols = default_tolerances(dtype)
+    opts = OdeOptions(
+        solver=dfx.Tsit5() if solver is None else solver,
+        rtol=tols["rtol"] if rtol is None else rtol,
+        atol=tols["atol"] if atol is None else atol,
+        max_steps=max_steps,
+        stick_tol=tols["stick_tol"] if stick_tol is None else stick_tol,
+        adjoint=dfx.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
+    )
+
+    concrete = all(_is_concrete(x) for x in (C, v, k) + (() if muv is None else (muv,)))
+    if throw and concrete:
+        _raise_eagerly(C, v, muv, k, rule)
+
+    code = _invalid_codes(C, v, muv, k, rule)
+    if throw:
+        for c, msg in _MESSAGES.items():
+            C = eqx.error_if(C, code == c, msg)
+    invalid = code != 0
+    no_impact = (~invalid) & (v[-1] >= 0)
+    bad = invalid | no_impact
+
+    # Rows that are not solved get safe stand-in data, so that nothing they compute (values or
+    # gradients) is NaN and no while loop of a vmapped batch is kept running by them.
+    dim = C.shape[0]
+    eye = jnp.eye(dim, dtype=dtype)
+    v_safe = jnp.zeros(dim, dtype).at[-1].set(-1.0)
+    Cw = jnp.where(bad, eye, 0.5 * (C + C.T))
+    vw = jnp.where(bad, v_safe, v)
+    muw = None if muv is None else jnp.where(bad, 0.0, muv)
+    kw = jnp.where(bad, 0.5, k)
+    rw = eqx.tree_at(lambda r: r.coefficient, rule, kw)
+
+    path_, steps, failed, used_ode = _solve_path(Cw, vw, muw, rw, opts, path)
+    sol = _assemble(Cw, vw, muw, path_, steps, used_ode)
+
+    status = jnp.where(
+        invalid,
+        code,
+        jnp.where(
+            no_impact,
+            Status.no_impact._value,  # pyright: ignore
+            jnp.where(
+                failed == 1,
+                Status.max_steps_reached._value,  # pyright: ignore
+                jnp.where(failed == 2, Status.solver_failed._value, 0),  # pyright: ignore
+            ),
+        ),
+    )
+    if throw:
+        status = eqx.error_if(
+            status,
+            failed == 1,
+            "jaximpact.solve: the slip-phase integration reached max_steps; raise max_steps or "
+            "loosen rtol/atol",
+        )
+        status = eqx.error_if(
+            status, failed == 2, "jaximpact.solve: the slip-phase integration failed"
+        )
+    sol = _mask(sol, C.astype(dtype), v, invalid, no_impact)
+    status = jnp.asarray(status, jnp.asarray(Status.successful._value).dtype)  # pyright: ignore
+    return eqx.tree_at(lambda s: s.status._value, sol, status)  # pyright: ignore
+
+
+def _solve_path(C, v, mu, rule, opts, choice):
+    dim = C.shape[0]
+    zero = jnp.zeros((), jnp.int32)
+    if mu is None:
+        return frictionless_path(C, v, rule), zero, zero, jnp.asarray(False)
+    if choice == "closed_form":
+        return closed_form_path(C, v, mu, rule), zero, zero, jnp.asarray(False)
+    vscale = safe_norm(v)
+    slip0 = safe_norm(v[:-1])
+    can_integrate = (slip0 > opts.stick_tol * vscale) & (mu > 0)
+    if choice == "ode":
+        C3, v3 = (C, v) if dim == 3 else _embed_planar(C, v)
+        use = can_integrate
+    else:
+        if dim == 2:
+            return closed_form_path(C, v, mu, rule), zero, zero, jnp.asarray(False)
+        C3, v3 = C, v
+        eps = jnp.finfo(C.dtype).eps
+        turning = turn_rate(C, v, mu) > 64 * eps * jnp.trace(C) * vscale
+        use = can_integrate & turning
+    cf = closed_form_path(C, v, mu, rule)
+    op, steps, failed = ode_path(C3, v3, mu, rule, opts, active=use)
+    if dim == 2:
+        op = _project_planar(op)
+    pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(use, x, y), a, b)  # noqa: E731
+    return pick(op, cf), jnp.where(use, steps, 0), jnp.where(use, failed, 0), use
+
+
+def _embed_planar(C, v):
+    """A planar contact as a 3-D one whose second tangent is decoupled (its slip never turns)."""
+    C3 = jnp.zeros((3, 3), C.dtype)
+    C3 = C3.at[0, 0].set(C[0, 0]).at[0, 2].set(C[0, 1]).at[2, 0].set(C[1, 0])
+    C3 = C3.at[2, 2].set(C[1, 1]).at[1, 1].set(C[0, 0])
+    v3 = jnp.stack([v[0], jnp.zeros((), v.dtype), v[1]])
+    return C3, v3
+
+
+def _project_planar(path: Path) -> Path:
+    def pt(p):
+        return p._replace(I=jnp.stack([p.I[0], p.I[2]]))
+
+    return path._replace(I1=pt(path.I1), I0=pt(path.I0), end=pt(path.end))
+
+
+def _assemble(C, v, mu, path: Path, steps, used_ode) -> Solution:
+    dtype = C.dtype
+    I = path.end.I
+    v_plus = v + C @ I
+    dT = 0.5 * jnp.dot(v + v_plus, I)
+    I1, I0, end = path.I1, path.I0, path.end
+    p1, p0, p2 = I1.p, I0.p, end.p
+    eps = jnp.finfo(dtype).eps
+    stops = jnp.isfinite(path.p_stick) & (path.p_stick <= p2 * (1 + 8 * eps))
+    p_stick = jnp.where(stops, path.p_stick, jnp.nan)
+    stuck = stops & path.can_stick
+    reversed_ = stops & (~path.can_stick) & (path.p_stick < p2)
+    if mu is not None:
+        reversed_ = reversed_ & (mu > 0)
+    else:
+        reversed_ = jnp.asarray(False)
+
+    vn = v[-1]
+    newton = safe_div(v_plus[-1], -vn, vn < 0, jnp.nan)
+    poisson = safe_div(p2, p1, p1 > 0, jnp.nan) - 1.0
+    W1 = I1.W
+    r_s = safe_div(end.W - W1, -W1, W1 < 0, jnp.nan)
+    stronge = jnp.sign(p2 - p1) * safe_sqrt(jnp.abs(r_s))
+    E0 = jnp.dot(v, I0.I) + 0.5 * jnp.dot(I0.I, C @ I0.I)  # Kelvin at I0 (2.5)
+    r_i = safe_div(dT - E0, -E0, E0 < 0, jnp.nan)
+    ivanov = jnp.sign(p2 - p0) * safe_sqrt(jnp.abs(r_i))
+    stronge = jnp.where(jnp.isfinite(r_s), stronge, jnp.nan)
+    ivanov = jnp.where(jnp.isfinite(r_i), ivanov, jnp.nan)
+
+    return Solution(
+        impulse=I,
+        v_plus=v_plus,
+        energy_change=dT,
+        energy_change_integral=end.E,
+        normal_work=end.W,
+        p_compression=p1,
+        p_min_energy=p0,
+        p_end=p2,
+        p_stick=p_stick,
+        stuck=stuck,
+        reversed=reversed_,
+        coefficients=Coefficients(newton, poisson, stronge, ivanov),
+        status=Status.successful,
+        num_steps=jnp.asarray(steps, jnp.int32),
+        used_ode=jnp.asarray(used_ode),
+    )
+
+
+def _mask(sol: Solution, C, v, invalid, no_impact) -> Solution:
+    """Invalid rows: every value NaN. No impact: the identity."""
+    dtype = sol.energy_change.dtype
+    nan = jnp.asarray(jnp.nan, dtype)
+    zero = jnp.zeros((), dtype)
+
+    def scalar(x, at_rest):
+        return jnp.where(invalid, nan, jnp.where(no_impact, at_rest, x))
+
+    vec0 = jnp.zeros_like(sol.impulse)
+    impulse = jnp.where(invalid, nan, jnp.where(no_impact, vec0, sol.impulse))
+    v_plus = jnp.where(invalid, nan, jnp.where(no_impact, v, sol.v_plus))
+    coeffs = jax.tree_util.tree_map(
+        lambda x: jnp.where(invalid | no_impact, nan, x), sol.coefficients
+    )
+    return Solution(
+        impulse=impulse,
+        v_plus=v_plus,
+        energy_change=scalar(sol.energy_change, zero),
+        energy_change_integral=scalar(sol.energy_change_integral, zero),
+        normal_work=scalar(sol.normal_work, zero),
+        p_compression=scalar(sol.p_compression, zero),
+        p_min_energy=scalar(sol.p_min_energy, zero),
+        p_end=scalar(sol.p_end, zero),
+        p_stick=jnp.where(invalid | no_impact, nan, sol.p_stick),
+        stuck=sol.stuck & ~(invalid | no_impact),
+        reversed=sol.reversed & ~(invalid | no_impact),
+        coefficients=coeffs,
+        status=sol.status,
+        num_steps=sol.num_steps,
+        used_ode=sol.used_ode & ~(invalid | no_impact),
+    )
