@@ -3,6 +3,38 @@
 After A. P. Ivanov, "Energetics of a collision with friction" (J. Appl. Math. Mech., 1991).
 """
 
+from ._bodies import (
+    AbstractBody as AbstractBody,
+    Contact as Contact,
+    FixedHalfSpace as FixedHalfSpace,
+    Particle as Particle,
+    RigidBody as RigidBody,
+    Scene as Scene,
+    apply_impulse as apply_impulse,
+    box_corner_on_plane as box_corner_on_plane,
+    contact_frame as contact_frame,
+    generic_scene as generic_scene,
+    inverse_effective_mass as inverse_effective_mass,
+    relative_velocity as relative_velocity,
+    rod_on_plane as rod_on_plane,
+    sphere_on_plane as sphere_on_plane,
+    two_spheres as two_spheres,
+)
+from ._data import (
+    DATASETS as DATASETS,
+    QUANTITIES as QUANTITIES,
+    DataError as DataError,
+    Dataset as Dataset,
+    SphereSetup as SphereSetup,
+    load_csv as load_csv,
+    load_dataset as load_dataset,
+    resolve_dataset as resolve_dataset,
+)
+from ._observables import (
+    OBSERVABLES as OBSERVABLES,
+    SphereRebound as SphereRebound,
+    sphere_rebound as sphere_rebound,
+)
 from ._restitution import (
     AbstractRule as AbstractRule,
     Ivanov as Ivanov,

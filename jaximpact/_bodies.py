@@ -761,10 +761,10 @@ def sphere_on_plane(
     """A sphere striking the fixed plane `z = 0` (the setting of section 5).
 
     The normal is `+z`; the sphere's centre is above the plane, so `r1 = (0, 0, -radius)`. The
-    centre approaches at `speed`, at `angle_deg` from the normal in the x-z plane: `v = (speed sin
-    a, 0, -speed cos a)`, so `V_n- = -speed cos a` and the tangential velocity of the centre is
-    along `+x`. The contact frame is `(t1, t2, n) = (+x, +y, +z)`; a planar scene keeps `(t, n) =
-    (+x, +z)`.
+    centre approaches at `speed`, at `angle_deg` from the normal in the x-z plane:
+    `v = (speed sin a, 0, -speed cos a)`, so `V_n- = -speed cos a` and the tangential velocity of
+    the centre is along `+x`. The contact frame is `(t1, t2, n) = (+x, +y, +z)`; a planar scene
+    keeps `(t, n) = (+x, +z)`.
 
     For a rotating sphere `C = diag(1/m + R^2/J, 1/m + R^2/J, 1/m)` (3.5/m tangentially for a solid
     sphere); for a particle `C = E / m` (the identity for `m = 1`, as in section 5).
@@ -775,13 +775,14 @@ def sphere_on_plane(
     - `mass`: its mass `m > 0`.
     - `speed`: the speed of the centre before impact.
     - `angle_deg`: the angle of attack from the normal, in degrees (0 is head-on).
-    - `inertia`: the moment of inertia about a diameter (default `2/5 m R^2`, a solid sphere; `2/3 m
-        R^2` is a thin shell).
-    - `spin`: the sphere's angular velocity before impact, world axes (default 0). Spin about `+y`
-        rolls in the plane of motion; spin about `x` moves the contact point along `y`; spin about
-        the normal `z` is a twist that a point contact does not feel.
-    - `particle`: treat the sphere as a non-rotating particle (then `spin` must be 0, `rotation =
-        (False, False)`).
+    - `inertia`: the moment of inertia about a diameter (default `2/5 m R^2`, a solid sphere;
+        `2/3 m R^2` is a thin shell).
+    - `spin`: the sphere's angular velocity before impact, world axes (default 0). Spin `w_y > 0`
+        is forward roll (topspin) for motion along `+x`: `V_t- = speed sin a - w_y R`; spin about
+        `x` moves the contact point along `y` (`V_t2- = w_x R`); spin about the normal `z` is a
+        twist that a point contact does not feel.
+    - `particle`: treat the sphere as a non-rotating particle (then `spin` must be 0 and
+        `rotation = (False, False)`).
     - `friction`: whether the contact carries friction.
     - `planar`: `None` (default) decides from the concrete `spin`: planar exactly when its x
         component is 0 (spin about y and z keeps the contact problem in the x-z plane). When `spin`
@@ -849,8 +850,9 @@ def rod_on_plane(
     Geometry (world axes): the half-space is `y <= 0`, the normal `n = +y`, the tangent `t = +x`,
     the motion is in the x-y plane and the rotation about `+z` (counter-clockwise from `t` towards
     `n`); the 3D contact frame is `(t1, t2, n) = (+x, -z, +y)`. The *lower* end `A` touches the
-    plane and the rod rises from it towards `+t` at the angle `phi` to the plane: the centre is `G =
-    A + L (cos phi, sin phi, 0)`, so `r1 = GA = -L (cos phi, sin phi, 0)`. In the order `(t, n)`,
+    plane and the rod rises from it towards `+t` at the angle `phi` to the plane: the centre is
+    `G = A + L (cos phi, sin phi, 0)`, so `r1 = GA = -L (cos phi, sin phi, 0)`. In the order
+    `(t, n)`,
 
         C = [[1/m + L^2 sin^2 phi / J, -L^2 sin phi cos phi / J],
              [-L^2 sin phi cos phi / J, 1/m + L^2 cos^2 phi / J]],
@@ -864,10 +866,10 @@ def rod_on_plane(
 
     - `half_length`: `L > 0`.
     - `mass`: `m > 0`.
-    - `inertia`: the moment of inertia `J > 0` about the centre, perpendicular to the rod (`m L^2 /
-        3` for a uniform thin rod; the paper uses `1/6`). The moment about the rod's own axis cannot
-        matter here, because `r1` lies along the axis and `r1 x e` is perpendicular to it; the body
-        is given `J E`.
+    - `inertia`: the moment of inertia `J > 0` about the centre, perpendicular to the rod
+        (`m L^2 / 3` for a uniform thin rod; the paper uses `1/6`). The moment about the rod's own
+        axis cannot matter here, because `r1` lies along the axis and `r1 x e` is perpendicular to
+        it; the body is given `J E`.
     - `phi`: the angle between the rod and the plane, in radians, in `(0, pi)`.
     - `v_n`, `v_t`: the approach velocity. With `velocity_at="contact"` (default) these are the
         components `(V_t-, V_n-)` of the contact point's velocity (1.2), as the paper gives them

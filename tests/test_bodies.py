@@ -182,7 +182,7 @@ def test_sphere_on_plane_velocity_and_frame():
     np.testing.assert_allclose(
         scene.v_minus, [speed * math.sin(a), 0, -speed * math.cos(a)], atol=TOL
     )
-    # Backspin about +y makes the contact point move forwards: (w x r)_x = -w_y * (-R)... = +w_y R.
+    # w_y > 0 is forward roll for motion along +x: (w x r)_x = -w_y R reduces the slip.
     spun = sphere_on_plane(radius=2.0, mass=1.0, speed=speed, angle_deg=angle, spin=(0.0, 0.5, 0.0))
     assert spun.planar
     np.testing.assert_allclose(
@@ -208,6 +208,10 @@ def test_rod_example_of_section_3():
     np.testing.assert_allclose(scene.contact.r1, -np.array([1, 1, 0]) / math.sqrt(2), atol=TOL)
     np.testing.assert_allclose(scene.embedding, [[1, 0, 0], [0, 1, 0]], atol=TOL)
     np.testing.assert_allclose(scene.frame, [[1, 0, 0], [0, 0, -1], [0, 1, 0]], atol=TOL)
+    # A normal impulse on the lower (-x) end turns the rod clockwise: J dW_z = (r x I)_z = -L cos(phi).
+    after, _ = scene.bodies_after(jnp.array([0.0, 1.0]))
+    np.testing.assert_allclose(after.angular_velocity, [0, 0, -6 / math.sqrt(2)], atol=TOL)
+    np.testing.assert_allclose(after.velocity, [0.6, 0.0, 0.0], atol=TOL)
 
 
 @pytest.mark.parametrize("phi", [0.3, 1.0, math.pi / 2, 2.5])
@@ -494,11 +498,16 @@ def test_frame_known_values():
     )
 
 
-@pytest.mark.parametrize("spin", [(0.0, 0.0, 0.0), (0.0, -4.0, 0.0), (0.0, 2.0, 5.0)])
-@pytest.mark.parametrize("particle", [False, True])
+@pytest.mark.parametrize(
+    "spin, particle",
+    [
+        ((0.0, 0.0, 0.0), False),
+        ((0.0, -4.0, 0.0), False),
+        ((0.0, 2.0, 5.0), False),
+        ((0, 0, 0), True),
+    ],
+)
 def test_planar_sphere_equals_restricted_3d(spin, particle):
-    if particle and any(spin):
-        pytest.skip("a particle has no spin")
     kwargs = dict(radius=0.4, mass=1.7, speed=2.0, angle_deg=25.0, spin=spin, particle=particle)
     planar, spatial = sphere_on_plane(**kwargs), sphere_on_plane(**kwargs, planar=False)
     assert planar.planar and not spatial.planar
