@@ -92,12 +92,19 @@ def _target(t, y, args, **kwargs):
     V = _velocity(y, args)
     w = safe_norm(V[:2])
     a = args["a"]
-    return a[0] * V[2] + a[1] * w + a[2] * y[2] + a[3] * y[3] + a[4] * y[4] + a[5]
+    h = a[0] * V[2] + a[1] * w + a[2] * y[2] + a[3] * y[3] + a[4] * y[4] + a[5]
+    return _event_dtype(h)
 
 
 def _stick(t, y, args, **kwargs):
     V = _velocity(y, args)
-    return args["delta"] - safe_norm(V[:2])
+    return _event_dtype(args["delta"] - safe_norm(V[:2]))
+
+
+def _event_dtype(h):
+    # diffrax pads untriggered conditions with a Python 0.0 (float64 when x64 is on): a float32
+    # solve in an x64 process needs its condition values in the default float dtype.
+    return h.astype(jnp.result_type(float))
 
 
 def _stage(y0, a, active, Cn, vn, mu, opts: OdeOptions) -> StageResult:

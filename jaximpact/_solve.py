@@ -29,8 +29,26 @@ def default_tolerances(dtype) -> dict[str, float]:
     """The accuracy defaults for a dtype: float64 reaches about 1e-10 relative on the ODE path;
     float32 about 1e-4 (see the README's accuracy table)."""
     if jnp.dtype(dtype) == jnp.float64:
-        return dict(rtol=1e-10, atol=1e-12, stick_tol=1e-7)
-    return dict(rtol=1e-5, atol=1e-6, stick_tol=1e-3)
+        return dict(rtol=1e-11, atol=1e-13)
+    return dict(rtol=1e-5, atol=1e-7)
+
+
+def default_solver(dtype) -> dfx.AbstractAdaptiveSolver:
+    """Dopri8 in float64 (about 4x fewer steps than Tsit5 at rtol 1e-10, half the time); Tsit5 in
+    float32, where an 8th-order method has nothing to gain."""
+    return dfx.Dopri8() if jnp.dtype(dtype) == jnp.float64 else dfx.Tsit5()
+
+
+def stick_threshold(rtol: float, atol: float, stick_tol: float | None) -> float:
+    """The slip speed (relative to `|V-|`) at which the slip phase is closed analytically.
+
+    The closure's error is a small fraction of the threshold (measured: 1-6 %), so the default is
+    `10 rtol`. The threshold must stay well above `atol`: below the integrator's absolute resolution
+    of `V_tau` the stick condition can never be met and the solve chatters into `max_steps` (this is
+    what made loose tolerances slow). So it is never less than `100 atol`.
+    """
+    base = 10.0 * rtol if stick_tol is None else stick_tol
+    return max(base, 100.0 * atol)
 
 
 def _float_dtype(*xs):
@@ -157,11 +175,12 @@ def solve(
     - `rule`: [`jaximpact.Newton`][], [`jaximpact.Poisson`][], [`jaximpact.Stronge`][] or
         [`jaximpact.Ivanov`][].
     - `rtol`, `atol`: tolerances of the slip-phase integration, relative to the contact's own scale
-        (`|V-|` and `tr(C) / dim`). Defaults: `1e-10`, `1e-12` in float64; `1e-5`, `1e-6` in float32.
-    - `solver`: any adaptive diffrax solver (default `diffrax.Tsit5()`).
+        (`|V-|` and `tr(C) / dim`). Defaults: `1e-11`, `1e-13` in float64; `1e-5`, `1e-7` in float32.
+    - `solver`: any adaptive diffrax solver (default `diffrax.Dopri8()` in float64,
+        `diffrax.Tsit5()` in float32).
     - `max_steps`: the step limit of each slip-phase solve.
     - `stick_tol`: the slip speed, relative to `|V-|`, below which the slip phase is closed
-        analytically (default `1e-7` in float64, `1e-3` in float32).
+        analytically (default `10 rtol`, never below `100 atol`: see `stick_threshold`).
     - `path`: `"auto"` (cheapest exact path), `"closed_form"` (treat the slip direction as fixed: exact
         only where it cannot turn), or `"ode"` (integrate every slip phase, planar ones included: for
         checking the closed forms and timing them against the integrator).
@@ -201,12 +220,14 @@ def solve(
     if path not in ("auto", "closed_form", "ode"):
         raise ValueError(f"path must be 'auto', 'closed_form' or 'ode'; got {path!r}")
     tols = default_tolerances(dtype)
+    rtol_ = tols["rtol"] if rtol is None else float(rtol)
+    atol_ = tols["atol"] if atol is None else float(atol)
     opts = OdeOptions(
-        solver=dfx.Tsit5() if solver is None else solver,
-        rtol=tols["rtol"] if rtol is None else rtol,
-        atol=tols["atol"] if atol is None else atol,
+        solver=default_solver(dtype) if solver is None else solver,
+        rtol=rtol_,
+        atol=atol_,
         max_steps=max_steps,
-        stick_tol=tols["stick_tol"] if stick_tol is None else stick_tol,
+        stick_tol=stick_threshold(rtol_, atol_, stick_tol),
         adjoint=dfx.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
     )
 
