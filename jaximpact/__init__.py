@@ -52,5 +52,6 @@ from ._solution import (
     status_name as status_name,
 )
 from ._solve import default_tolerances as default_tolerances, solve as solve
+from ._trajectory import ImpulsePath as ImpulsePath, impulse_path as impulse_path
 
 __version__ = "0.1.0"

@@ -1,0 +1,946 @@
+"""Fitting friction and restitution to measured rebounds: losses, optax, standard errors, AIC.
+
+The model of a data point is [`jaximpact.sphere_rebound`][] of the data set's sphere (its
+[`jaximpact.SphereSetup`][]) at the point's angle and speed, read as the point's quantity. The free
+parameters are the friction coefficient `mu` and the rule's coefficient (`e`, `kappa`, `eta*` or
+`eta`); either may be held fixed.
+
+**Residuals and weights.** A point's weighted residual is `w_q (model - measured)`; by default `w_q`
+is one over the spread (standard deviation) of the measured values of its quantity `q`, so that a
+spin in rad/s does not swamp ratios. The loss is the sum of squared weighted residuals (`RSS`).
+
+**Bounds by construction.** The optax stage works on unconstrained variables `z`:
+`mu = softplus(z_mu)` and `coefficient = lo + (hi - lo) sigmoid(z_c)`, with `[lo, hi]` the rule's
+`bounds`. The polishing stage (Levenberg-Marquardt in the natural parameters) projects each step
+onto the box `mu >= 0`, `lo <= coefficient <= hi`, so an optimum on a bound is reached exactly.
+
+**The optimiser.** (1) a coarse grid over the free parameters picks the starts (the given or default
+start is always one of them); (2) an optax optimiser (default Adam with a decaying step) runs from
+all starts at once; (3) a few projected Levenberg-Marquardt steps polish every start to the precision
+of the dtype; the best start wins.
+
+**Gradients: forward mode.** Every step needs the Jacobian of the `n` residuals with respect to at
+most two parameters, so it is computed in forward mode (`jax.jvp` with one tangent per parameter, two
+passes) rather than in reverse mode (one pass per residual). The sphere's contact matrix is
+tangentially isotropic, so its slip never turns and every point is solved in closed form; should a
+3-D solve ever reach the integrator, the fit passes `adjoint=diffrax.ForwardMode()` so that forward
+mode goes through it. One function (residuals and Jacobian, vmapped over the starts) is compiled
+per rule, per particle flag and per dtype; data are padded to a multiple of 32 rows (padding has
+weight 0) so that data sets of similar size share the compiled function.
+
+**Standard errors** come from the Gauss-Newton approximation of the Hessian at the optimum: with `J`
+the Jacobian of the weighted residuals with respect to the free natural parameters,
+`cov = s^2 (J^T J)^-1`, `s^2 = RSS / (n - k)`. **AIC** is `n ln(RSS / n) + 2 k` (least squares with
+Gaussian errors of the assumed relative sizes), comparable between rules fitted to the same data with
+the same weights.
+
+Library code never switches JAX's precision: the fit runs in float64 when the caller enabled
+`jax_enable_x64` and in float32 (with looser tolerances) otherwise.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import os
+import sys
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
+
+import diffrax as dfx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from ._data import QUANTITIES, Dataset, SphereSetup, resolve_dataset
+from ._observables import OBSERVABLES, sphere_rebound
+from ._restitution import RULES, AbstractRule
+
+__all__ = [
+    "Comparison",
+    "FitResult",
+    "compare_rules",
+    "default_coef_bounds",
+    "default_optimizer",
+    "fit",
+]
+
+PARAMETERS: tuple[str, ...] = ("mu", "coef")
+_PAD = 32  # rows are padded to a multiple of this (weight 0), to share compiled functions
+_NSTARTS = 8  # default number of starts, all run at once (vmapped)
+_MU_GRID = (0.01, 0.03, 0.06, 0.1, 0.15, 0.25, 0.4, 0.7)
+_COEF_GRID = (0.05, 0.2, 0.35, 0.5, 0.65, 0.8, 0.9, 0.97)  # fractions of the rule's range
+_DEFAULT_MU = 0.1
+_DEFAULT_COEF_FRACTION = 0.8  # e.g. e = 0.8, eta = 0.6
+_STALL = 30  # the optax stage stops after this many iterations without progress
+
+# ------------------------------------------------------------------------------------ the model
+
+
+def _rule_class(rule) -> type[AbstractRule]:
+    if isinstance(rule, str):
+        try:
+            return RULES[rule.lower()]
+        except KeyError:
+            raise ValueError(f"unknown rule {rule!r}: expected one of {', '.join(RULES)}") from None
+    if isinstance(rule, type) and issubclass(rule, AbstractRule) and rule.name in RULES:
+        return rule
+    if isinstance(rule, AbstractRule):
+        return type(rule)
+    raise ValueError(
+        f"rule must be a rule name ({', '.join(RULES)}) or one of the classes jaximpact.Newton, "
+        f"Poisson, Stronge, Ivanov; got {rule!r}"
+    )
+
+
+def _predict_one(theta, angle, speed, qidx, body, rule_cls, particle):
+    """The model value of one row (angle, speed, quantity index) for natural parameters `theta`."""
+    o = sphere_rebound(
+        angle,
+        speed,
+        mu=theta[0],
+        rule=rule_cls(theta[1]),
+        radius=body[0],
+        mass=body[1],
+        inertia=body[2],
+        particle=particle,
+        throw=False,
+        adjoint=dfx.ForwardMode(),
+    )
+    return jnp.stack([o.get(name) for name in OBSERVABLES])[qidx]
+
+
+@functools.partial(jax.jit, static_argnames=("rule_cls", "particle"))
+def _evaluate(theta, angle, speed, qidx, weight, value, body, *, rule_cls, particle):
+    """For a batch of parameter pairs `theta` `(S, 2)`: the weighted residuals `(S, B)`, their
+    Jacobian with respect to the natural parameters `(S, B, 2)` (forward mode: one `jax.jvp` per
+    parameter) and the model values `(S, B)`. Starts and rows are flattened into one `vmap`, which
+    compiles faster than nested ones."""
+    S, B = theta.shape[0], angle.shape[0]
+    eye = jnp.eye(2, dtype=theta.dtype)
+
+    def row(th, a, s, q):
+        g = lambda t: _predict_one(t, a, s, q, body, rule_cls, particle)  # noqa: E731
+        return jax.vmap(lambda e: jax.jvp(g, (th,), (e,)), out_axes=(None, 0))(eye)
+
+    flat = lambda x: jnp.tile(x, S)  # noqa: E731
+    pred, tangents = jax.vmap(row)(
+        jnp.repeat(theta, B, axis=0), flat(angle), flat(speed), flat(qidx)
+    )
+    pred = pred.reshape(S, B)
+    r = weight * (pred - value)
+    return r, weight[None, :, None] * tangents.reshape(S, B, 2), pred
+
+
+@dataclasses.dataclass(frozen=True)
+class _Model:
+    """A rule, a body and the compiled evaluation, at one padded batch size."""
+
+    rule_cls: type[AbstractRule]
+    setup: SphereSetup
+    dtype: Any
+    nstarts: int
+    size: int = _PAD  # rows per evaluation (the compiled batch); data are padded to it
+
+    @property
+    def body(self):
+        s = self.setup
+        return jnp.asarray([s.radius_m, s.mass_kg, s.inertia_kg_m2], self.dtype)
+
+    def evaluate(self, theta, rows):
+        """`theta` `(S, 2)` natural parameters; `rows` padded arrays. Returns numpy `r, J, pred`."""
+        theta = jnp.asarray(theta, self.dtype)
+        r, J, pred = _evaluate(
+            theta,
+            *rows,
+            self.body,
+            rule_cls=self.rule_cls,
+            particle=bool(self.setup.particle),
+        )
+        return np.array(r, float), np.array(J, float), np.array(pred, float)
+
+    def rows(self, angle, speed, quantity, weight=None, value=None):
+        """Arrays padded to `size` rows (padding: 45 degrees, 1 m/s, normal_cor, weight 0)."""
+        n = len(angle)
+        size = self.size
+        if n > size:
+            raise ValueError(f"internal: {n} rows do not fit a batch of {size}")
+        qidx = np.array([OBSERVABLES.index(q) for q in quantity], dtype=np.int32)
+        weight = np.ones(n) if weight is None else np.asarray(weight, float)
+        value = np.zeros(n) if value is None else np.asarray(value, float)
+
+        def pad(x, fill, dtype):
+            out = np.full(size, fill, dtype=dtype)
+            out[:n] = x
+            return jnp.asarray(out)
+
+        return (
+            pad(angle, 45.0, self.dtype),
+            pad(speed, 1.0, self.dtype),
+            pad(qidx, 0, np.int32),
+            pad(weight, 0.0, self.dtype),
+            pad(value, 0.0, self.dtype),
+        )
+
+    def predict(self, theta, angle, speed, quantity):
+        """Model values for one parameter pair at arbitrary rows (in chunks of the padded size)."""
+        angle = np.atleast_1d(np.asarray(angle, float))
+        speed = np.broadcast_to(np.asarray(speed, float), angle.shape)
+        quantity = np.broadcast_to(np.asarray(quantity, dtype=str), angle.shape)
+        theta = np.tile(np.asarray(theta, float)[None], (self.nstarts, 1))
+        out = []
+        step = self.size
+        for i in range(0, len(angle), step):
+            sl = slice(i, i + step)
+            rows = self.rows(angle[sl], speed[sl], quantity[sl])
+            _, _, pred = self.evaluate(theta, rows)
+            out.append(pred[0, : len(angle[sl])])
+        return np.concatenate(out) if out else np.zeros(0)
+
+
+# ------------------------------------------------------------------------- bounds and transforms
+
+
+def default_coef_bounds(rule) -> tuple[float, float]:
+    """The range over which [`jaximpact.fit`][] searches a rule's coefficient by default: the rule's
+    `bounds`, except Ivanov's `eta`, searched in `[0, 1]`.
+
+    A negative `eta` ends the collision before the kinetic-energy minimum `I0`. On the phase that
+    holds `I0` the energy is a parabola about `I0`, so `eta` and `-eta` give the same energy loss:
+    loss data alone cannot tell them apart, and for a sphere the negative root is the one that ends
+    before the sphere has rebounded (at normal incidence before the end of compression). Pass
+    `coef_bounds=(-1, 1)` to search the whole range.
+    """
+    cls = _rule_class(rule)
+    if cls.name == "ivanov":
+        return (0.0, 1.0)
+    lo, hi = cls.bounds
+    return (float(lo), float(hi))
+
+
+def _bounds(coef_bounds) -> np.ndarray:
+    lo, hi = coef_bounds
+    return np.array([[0.0, np.inf], [float(lo), float(hi)]])
+
+
+def _to_natural(z, bounds):
+    mu = np.logaddexp(0.0, z[..., 0])  # softplus
+    lo, hi = bounds[1]
+    coef = lo + (hi - lo) / (1.0 + np.exp(-z[..., 1]))
+    return np.stack([mu, coef], axis=-1)
+
+
+def _dnatural_dz(z, bounds):
+    lo, hi = bounds[1]
+    sig0 = 1.0 / (1.0 + np.exp(-z[..., 0]))
+    sig1 = 1.0 / (1.0 + np.exp(-z[..., 1]))
+    return np.stack([sig0, (hi - lo) * sig1 * (1.0 - sig1)], axis=-1)
+
+
+def _to_unconstrained(theta, bounds, dtype):
+    """Inverse of `_to_natural`, clipped away from the bounds by a few ulps."""
+    eps = float(np.finfo(dtype).eps)
+    mu = np.maximum(theta[..., 0], 1e3 * eps)
+    z0 = mu + np.log(-np.expm1(-mu))  # inverse softplus
+    lo, hi = bounds[1]
+    u = np.clip((theta[..., 1] - lo) / (hi - lo), 1e3 * eps, 1.0 - 1e3 * eps)
+    z1 = np.log(u) - np.log1p(-u)
+    return np.stack([z0, z1], axis=-1)
+
+
+# ---------------------------------------------------------------------------------- the optimiser
+
+
+def default_optimizer() -> optax.GradientTransformation:
+    """The default optax optimiser of [`jaximpact.fit`][]: Adam on the unconstrained variables with a
+    step of 0.2 halving every 60 iterations."""
+    return _DEFAULT_OPTIMIZER
+
+
+_DEFAULT_OPTIMIZER = optax.adam(optax.exponential_decay(0.2, transition_steps=60, decay_rate=0.5))
+_JITTED_UPDATES: dict[int, tuple[Any, Any]] = {}
+
+
+def _jitted_update(optimizer):
+    key = id(optimizer)
+    hit = _JITTED_UPDATES.get(key)
+    if hit is None or hit[0] is not optimizer:
+        hit = (optimizer, jax.jit(optimizer.update))
+        _JITTED_UPDATES[key] = hit
+    return hit[1]
+
+
+class _Progress:
+    """A tqdm bar when asked for (or, with `progress=None`, when stderr is a terminal)."""
+
+    def __init__(self, progress, total, desc):
+        self.bar = None
+        if progress is None:
+            progress = _isatty(sys.stderr) and not os.environ.get("JAXIMPACT_NO_PROGRESS")
+            quiet = True
+        else:
+            quiet = False
+        if not progress:
+            return
+        try:
+            from tqdm.auto import tqdm
+        except ImportError:
+            if quiet:
+                return
+            raise ImportError(
+                "the progress bar needs tqdm: pip install jaximpact[progress]"
+            ) from None
+        self.bar = tqdm(total=total, desc=desc, leave=False, file=sys.stderr)
+
+    def update(self, n=1):
+        if self.bar is not None:
+            self.bar.update(n)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _isatty(stream) -> bool:
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError):
+        return False
+
+
+def _loss(r):
+    return np.sum(r * r, axis=-1)
+
+
+def _lm_polish(model, rows, theta, mask, bounds, tol, max_iter, progress):
+    """Projected Levenberg-Marquardt on every start at once, in the natural parameters.
+
+    Returns `(theta, loss, iterations, converged)` per start."""
+    S = theta.shape[0]
+    lo, hi = bounds[:, 0], bounds[:, 1]
+    r, J, _ = model.evaluate(theta, rows)
+    loss = _loss(r)
+    lam = np.full(S, 1e-3)
+    done = np.zeros(S, bool)
+    iters = np.zeros(S, int)
+    for _ in range(max_iter):
+        if np.all(done):
+            break
+        g = np.einsum("sbk,sb->sk", J, r)
+        H = np.einsum("sbk,sbl->skl", J, J)
+        at_lo = (theta <= lo) & (g > 0)
+        at_hi = (theta >= hi) & (g < 0)
+        free = mask[None, :] & ~(at_lo | at_hi)
+        step = np.zeros_like(theta)
+        for s in range(S):
+            if done[s]:
+                continue
+            f = free[s]
+            if not np.any(f):
+                done[s] = True
+                continue
+            Hf = H[s][np.ix_(f, f)]
+            gf = g[s][f]
+            d = np.diag(Hf).copy()
+            d = np.where(d > 0, d, 1.0)
+            try:
+                step[s, f] = -np.linalg.solve(Hf + lam[s] * np.diag(d), gf)
+            except np.linalg.LinAlgError:
+                step[s, f] = -gf / (lam[s] * d)
+        trial = np.clip(theta + step, lo, hi)
+        trial = np.where(mask[None, :], trial, theta)
+        r_t, J_t, _ = model.evaluate(trial, rows)
+        loss_t = _loss(r_t)
+        better = (loss_t <= loss) & ~done & np.all(np.isfinite(r_t), axis=-1)
+        moved = np.abs(trial - theta)
+        small_step = np.all(moved <= tol * (np.abs(theta) + tol), axis=-1)
+        small_gain = (loss - loss_t) <= tol * tol * np.maximum(loss, tol**4)
+        tiny_loss = loss_t <= (tol**4) * max(rows[3].shape[0], 1)
+        for s in range(S):
+            if done[s]:
+                continue
+            iters[s] += 1
+            if better[s]:
+                if (small_step[s] or small_gain[s]) or tiny_loss[s]:
+                    done[s] = True
+                theta[s], r[s], J[s], loss[s] = trial[s], r_t[s], J_t[s], loss_t[s]
+                lam[s] = max(lam[s] / 5.0, 1e-12)
+            else:
+                if small_step[s] or lam[s] > 1e12:
+                    done[s] = True
+                lam[s] *= 8.0
+        progress.update(1)
+    return theta, loss, iters, done
+
+
+# -------------------------------------------------------------------------------------- results
+
+
+def _clean(x):
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class FitResult:
+    """The result of [`jaximpact.fit`][]: host (numpy) values.
+
+    **Fields:**
+
+    - `rule`: the rule's name (`newton`, `poisson`, `stronge`, `ivanov`); `symbol` its coefficient's
+      name (`e`, `kappa`, `eta*`, `eta`).
+    - `mu`, `coefficient`: the fitted (or held) values.
+    - `fitted`: the names of the fitted parameters, a subset of `("mu", "coef")`.
+    - `stderr`: `{"mu": ..., "coefficient": ...}`, standard errors (Gauss-Newton, module docstring);
+      NaN for a parameter held fixed or when there are too few points.
+    - `covariance`: the 2x2 covariance of `(mu, coefficient)` (zero rows for fixed parameters).
+    - `at_bound`: `{"mu": bool, "coefficient": bool}`, whether a fitted value sits on its bound.
+    - `angle_deg`, `speed_m_s`, `quantity`, `value`: the fitted points.
+    - `prediction`: the model at the fitted values; `residuals = prediction - value` (natural units);
+      `weighted_residuals`: times each point's weight; `weights`: `{quantity: weight}`.
+    - `quantities`: the quantities fitted, in canonical order; `rms`: `{quantity: RMS residual}`.
+    - `loss`: the sum of squared weighted residuals; `aic`: `n ln(loss / n) + 2 k`.
+    - `n_points`, `n_params`; `iterations` (optax plus polishing, of the winning start);
+      `converged`.
+    - `data`: the name of the data set; `setup`: the [`jaximpact.SphereSetup`][] used.
+    """
+
+    rule: str
+    symbol: str
+    mu: float
+    coefficient: float
+    fitted: tuple[str, ...]
+    stderr: dict[str, float]
+    covariance: np.ndarray
+    at_bound: dict[str, bool]
+    angle_deg: np.ndarray
+    speed_m_s: np.ndarray
+    quantity: np.ndarray
+    value: np.ndarray
+    prediction: np.ndarray
+    residuals: np.ndarray
+    weighted_residuals: np.ndarray
+    weights: dict[str, float]
+    quantities: tuple[str, ...]
+    rms: dict[str, float]
+    loss: float
+    aic: float
+    n_points: int
+    n_params: int
+    iterations: int
+    converged: bool
+    data: str
+    setup: SphereSetup
+    min_angle: float | None = None
+    max_angle: float | None = None
+    _model: _Model | None = dataclasses.field(default=None, repr=False)
+
+    @property
+    def rule_class(self) -> type[AbstractRule]:
+        return RULES[self.rule]
+
+    def rule_instance(self) -> AbstractRule:
+        """The fitted rule, e.g. `Ivanov(0.7)`."""
+        return self.rule_class(self.coefficient)
+
+    def predict(self, angle_deg, quantity: str, speed_m_s=None) -> np.ndarray:
+        """The fitted model's `quantity` at the given angles (and speeds: default the data's mean)."""
+        if quantity not in OBSERVABLES:
+            raise ValueError(
+                f"unknown quantity {quantity!r}: expected one of {', '.join(OBSERVABLES)}"
+            )
+        if speed_m_s is None:
+            speed_m_s = float(np.mean(self.speed_m_s))
+        model = self._model or _Model(self.rule_class, self.setup, _float_dtype(), _NSTARTS)
+        return model.predict([self.mu, self.coefficient], angle_deg, speed_m_s, quantity)
+
+    def to_dict(self) -> dict:
+        """A JSON-ready summary (no per-point arrays except the residuals)."""
+        return {
+            "rule": self.rule,
+            "symbol": self.symbol,
+            "mu": _clean(self.mu),
+            "coefficient": _clean(self.coefficient),
+            "fitted": list(self.fitted),
+            "stderr": {k: _clean(v) for k, v in self.stderr.items()},
+            "at_bound": dict(self.at_bound),
+            "rms": {k: _clean(v) for k, v in self.rms.items()},
+            "loss": _clean(self.loss),
+            "aic": _clean(self.aic),
+            "n_points": self.n_points,
+            "n_params": self.n_params,
+            "iterations": self.iterations,
+            "converged": bool(self.converged),
+        }
+
+    def summary(self) -> str:
+        """One line: rule, values with standard errors, RMS per quantity, AIC."""
+        parts = [f"{self.rule}: mu = {_pm(self.mu, self.stderr['mu'])}"]
+        parts.append(f"{self.symbol} = {_pm(self.coefficient, self.stderr['coefficient'])}")
+        parts += [f"rms {q} = {v:.4g}" for q, v in self.rms.items()]
+        parts.append(f"AIC = {self.aic:.2f}")
+        if not self.converged:
+            parts.append("NOT CONVERGED")
+        return ", ".join(parts)
+
+
+def _pm(value, se) -> str:
+    if se is None or not math.isfinite(se):
+        return f"{value:.4f} (fixed)" if se is None or math.isnan(se) else f"{value:.4f}"
+    return f"{value:.4f} +- {se:.4f}"
+
+
+def _float_dtype():
+    return jnp.result_type(float)
+
+
+# ------------------------------------------------------------------------------------- fit()
+
+
+def _parse_fit(which) -> tuple[str, ...]:
+    if isinstance(which, str):
+        which = [w for w in which.replace(" ", "").split(",") if w]
+    names = []
+    for w in which:
+        w = {"coefficient": "coef", "e": "coef", "kappa": "coef", "eta": "coef"}.get(w, w)
+        if w not in PARAMETERS:
+            raise ValueError(f"fit: unknown parameter {w!r}: expected mu and/or coef")
+        if w not in names:
+            names.append(w)
+    if not names:
+        raise ValueError("fit: nothing to fit: pass fit=('mu',), ('coef',) or ('mu', 'coef')")
+    return tuple(p for p in PARAMETERS if p in names)
+
+
+def _spread_weights(quantity, value, quantities, weights):
+    out = {}
+    for q in quantities:
+        v = value[quantity == q]
+        spread = float(np.std(v)) if len(v) > 1 else 0.0
+        if not spread > 0:
+            spread = float(np.max(np.abs(v))) if len(v) and np.max(np.abs(v)) > 0 else 1.0
+        out[q] = 1.0 / spread
+    if weights is not None:
+        for q, w in dict(weights).items():
+            if q not in QUANTITIES:
+                raise ValueError(
+                    f"fit: weights: unknown quantity {q!r} (expected one of "
+                    f"{', '.join(QUANTITIES)})"
+                )
+            w = float(w)
+            if not (math.isfinite(w) and w >= 0):
+                raise ValueError(f"fit: weights[{q!r}] must be finite and >= 0, got {w!r}")
+            if q in out:
+                out[q] = w
+    return out
+
+
+def _prepare(data, *, particle, setup, min_angle, max_angle, quantities) -> Dataset:
+    if not isinstance(data, Dataset):
+        data = resolve_dataset(data, particle=particle)
+    elif particle is not None and bool(particle) != data.setup.particle:
+        data = data.with_setup(dataclasses.replace(data.setup, particle=bool(particle)))
+    if setup is not None:
+        if not isinstance(setup, SphereSetup):
+            raise ValueError(f"fit: setup must be a SphereSetup, got {type(setup).__name__}")
+        data = data.with_setup(setup)
+    selected = data.select(quantity=quantities, min_angle=min_angle, max_angle=max_angle)
+    if len(selected) == 0:
+        raise ValueError(
+            f"fit: no data points in {data.name!r} within the selection (angles "
+            f"{min_angle if min_angle is not None else '-inf'} to "
+            f"{max_angle if max_angle is not None else 'inf'} deg)"
+        )
+    bad = (selected.quantity == "tangential_cor") & (selected.angle_deg == 0.0)
+    if np.any(bad):
+        raise ValueError(
+            f"fit: {data.name}: tangential_cor is undefined at normal incidence (angle 0); drop "
+            "that point or pass min_angle > 0"
+        )
+    return selected
+
+
+def fit(
+    data: Dataset | str | os.PathLike,
+    *,
+    rule: str | type[AbstractRule] | AbstractRule = "ivanov",
+    fit: str | Sequence[str] = ("mu", "coef"),
+    mu: float | None = None,
+    coef: float | None = None,
+    coef_bounds: tuple[float, float] | None = None,
+    min_angle: float | None = None,
+    max_angle: float | None = None,
+    quantities: str | Iterable[str] | None = None,
+    weights: Mapping[str, float] | None = None,
+    setup: SphereSetup | None = None,
+    particle: bool | None = None,
+    optimizer: optax.GradientTransformation | None = None,
+    starts: int = _NSTARTS,
+    max_iter: int = 300,
+    polish_iter: int = 60,
+    progress: bool | None = None,
+    dtype=None,
+) -> FitResult:
+    """Fit `mu` and/or the rule's coefficient to measured sphere rebounds (module docstring).
+
+    **Arguments:**
+
+    - `data`: a [`jaximpact.Dataset`][], a built-in data set's name or a CSV file's path.
+    - `rule`: `"newton"`, `"poisson"`, `"stronge"`, `"ivanov"` or one of the rule classes (an
+      instance is taken as its class, its coefficient as `coef`).
+    - `fit`: the parameters to fit: `("mu", "coef")` (default), `("mu",)`, `("coef",)`, or the same
+      as a comma-separated string `"mu,coef"`.
+    - `mu`, `coef`: the values of parameters held fixed (required for those), or the start of those
+      fitted (default `mu = 0.1`, the coefficient at 80% of its range).
+    - `coef_bounds`: the range searched for the coefficient (default
+      [`jaximpact.default_coef_bounds`][]: the rule's range, `[0, 1]` for Ivanov's `eta`).
+    - `min_angle`, `max_angle`: keep only points within these angles (degrees, inclusive).
+    - `quantities`: keep only these quantities (default all in the data).
+    - `weights`: `{quantity: weight}` overriding the default (one over the spread of the quantity's
+      measured values).
+    - `setup`: the body (default: the data set's); `particle`: treat it as a particle (no rotation).
+    - `optimizer`: an optax `GradientTransformation` on the unconstrained variables (one that needs
+      no extra arguments, e.g. `optax.adam(...)`); default [`jaximpact.default_optimizer`][].
+    - `starts`: the number of starts (the given start plus the best points of a coarse grid), run
+      at once.
+    - `max_iter`: optax iterations; `polish_iter`: Levenberg-Marquardt iterations after them.
+    - `progress`: show a progress bar (tqdm); `None` shows one when stderr is a terminal.
+    - `dtype`: the floating dtype of the model (default JAX's default float: float64 when
+      `jax_enable_x64` is on, else float32). float32 fits stop at looser tolerances (about 1e-4).
+
+    **Returns:** a [`jaximpact.FitResult`][].
+    """
+    rule_cls = _rule_class(rule)
+    if isinstance(rule, AbstractRule) and coef is None:
+        coef = float(np.asarray(rule.coefficient))
+    free = _parse_fit(fit)
+    selected = _prepare(
+        data,
+        particle=particle,
+        setup=setup,
+        min_angle=min_angle,
+        max_angle=max_angle,
+        quantities=quantities,
+    )
+    lo, hi = rule_cls.bounds
+    if coef_bounds is None:
+        coef_bounds = default_coef_bounds(rule_cls)
+    blo, bhi = (float(b) for b in coef_bounds)
+    if not (lo <= blo < bhi <= hi):
+        raise ValueError(
+            f"fit: coef_bounds must satisfy {lo} <= low < high <= {hi} for the {rule_cls.name} "
+            f"rule, got {tuple(coef_bounds)!r}"
+        )
+    bounds = _bounds((blo, bhi))
+    for name, val in (("mu", mu), ("coef", coef)):
+        if name not in free and val is None:
+            raise ValueError(f"fit: {name} is held fixed: pass {name}=VALUE")
+    if mu is not None and not (math.isfinite(mu) and mu >= 0):
+        raise ValueError(f"fit: mu must be finite and >= 0, got {mu!r}")
+    if coef is not None and not (math.isfinite(coef) and lo <= coef <= hi):
+        raise ValueError(
+            f"fit: the {rule_cls.name} coefficient {rule_cls.symbol} must lie in [{lo}, {hi}], "
+            f"got {coef!r}"
+        )
+    starts = int(starts)
+    if starts < 1:
+        raise ValueError(f"fit: starts must be >= 1, got {starts}")
+    dtype = _float_dtype() if dtype is None else jnp.dtype(dtype)
+    if dtype not in (jnp.float32, jnp.float64):
+        raise ValueError(f"fit: dtype must be float32 or float64, got {dtype}")
+    if dtype == jnp.float64 and _float_dtype() != jnp.float64:
+        raise ValueError("fit: dtype float64 needs jax_enable_x64 (the library never sets it)")
+    tol = 1e-10 if dtype == jnp.float64 else 1e-4
+    size = max(_PAD, -(-len(selected) // _PAD) * _PAD)
+    model = _Model(rule_cls, selected.setup, dtype, starts, size)
+    present = selected.quantities()
+    wq = _spread_weights(selected.quantity, selected.value, present, weights)
+    w = np.array([wq[q] for q in selected.quantity])
+    rows = model.rows(selected.angle_deg, selected.speed_m_s, selected.quantity, w, selected.value)
+    mask = np.array([p in free for p in PARAMETERS])
+    start = np.array(
+        [
+            _DEFAULT_MU if mu is None else float(mu),
+            blo + _DEFAULT_COEF_FRACTION * (bhi - blo)
+            if coef is None
+            else (min(max(float(coef), blo), bhi) if "coef" in free else float(coef)),
+        ]
+    )
+    bar = _Progress(progress, max_iter + polish_iter, f"fit {rule_cls.name}")
+    try:
+        theta, loss, iters, done = _optimise(
+            model, rows, start, mask, bounds, starts, optimizer, max_iter, polish_iter, tol, bar
+        )
+    finally:
+        bar.close()
+    best = int(np.nanargmin(np.where(np.isfinite(loss), loss, np.inf)))
+    theta_b = theta[best]
+    r, J, pred = model.evaluate(np.tile(theta_b[None], (starts, 1)), rows)
+    n = len(selected)
+    r, J, pred = r[0, :n], J[0, :n], pred[0, :n]
+    rss = float(np.sum(r * r))
+    k = int(np.sum(mask))
+    cov = np.zeros((2, 2))
+    se = np.full(2, np.nan)
+    if n > k:
+        Jf = J[:, mask]
+        s2 = rss / (n - k)
+        try:
+            JtJ = Jf.T @ Jf
+            if np.linalg.cond(JtJ) < 1.0 / np.finfo(float).eps:
+                cf = s2 * np.linalg.inv(JtJ)
+                cov[np.ix_(mask, mask)] = cf
+                se[mask] = np.sqrt(np.maximum(np.diag(cf), 0.0))
+        except np.linalg.LinAlgError:
+            pass
+    resid = pred - selected.value
+    rms = {q: float(np.sqrt(np.mean(resid[selected.quantity == q] ** 2))) for q in present}
+    aic = n * math.log(rss / n) + 2 * k if rss > 0 else -math.inf
+    near = 1e-6 * (bhi - blo)
+    at_bound = {
+        "mu": bool(mask[0] and theta_b[0] <= 1e-6),
+        "coefficient": bool(mask[1] and (theta_b[1] - blo <= near or bhi - theta_b[1] <= near)),
+    }
+    return FitResult(
+        rule=rule_cls.name,
+        symbol=rule_cls.symbol,
+        mu=float(theta_b[0]),
+        coefficient=float(theta_b[1]),
+        fitted=free,
+        stderr={"mu": float(se[0]), "coefficient": float(se[1])},
+        covariance=cov,
+        at_bound=at_bound,
+        angle_deg=selected.angle_deg,
+        speed_m_s=selected.speed_m_s,
+        quantity=selected.quantity,
+        value=selected.value,
+        prediction=pred,
+        residuals=resid,
+        weighted_residuals=r,
+        weights=wq,
+        quantities=present,
+        rms=rms,
+        loss=rss,
+        aic=aic,
+        n_points=n,
+        n_params=k,
+        iterations=int(iters[best]),
+        converged=bool(done[best]),
+        data=selected.name,
+        setup=selected.setup,
+        min_angle=min_angle,
+        max_angle=max_angle,
+        _model=model,
+    )
+
+
+def _grid_starts(model, rows, start, mask, bounds, nstarts):
+    """The given start plus the best `nstarts - 1` distinct points of a coarse grid of the free
+    parameters, evaluated `nstarts` at a time (the compiled batch)."""
+    lo, hi = bounds[1]
+    mus = np.array(_MU_GRID) if mask[0] else np.array([start[0]])
+    coefs = lo + (hi - lo) * np.array(_COEF_GRID) if mask[1] else np.array([start[1]])
+    grid = np.array([[m, c] for m in mus for c in coefs])
+    losses = []
+    for i in range(0, len(grid), nstarts):
+        chunk = grid[i : i + nstarts]
+        padded = np.concatenate([chunk, np.tile(chunk[-1:], (nstarts - len(chunk), 1))])
+        r, _, _ = model.evaluate(padded, rows)
+        losses.append(_loss(r)[: len(chunk)])
+    losses = np.concatenate(losses)
+    losses = np.where(np.isfinite(losses), losses, np.inf)
+    order = np.argsort(losses, kind="stable")
+    chosen = [start]
+    for i in order:
+        if len(chosen) >= nstarts:
+            break
+        if not any(np.allclose(grid[i], c) for c in chosen):
+            chosen.append(grid[i])
+    while len(chosen) < nstarts:
+        chosen.append(chosen[-1])
+    return np.array(chosen)
+
+
+def _optimise(
+    model, rows, start, mask, bounds, nstarts, optimizer, max_iter, polish_iter, tol, bar
+):
+    theta0 = _grid_starts(model, rows, start, mask, bounds, nstarts)
+    dtype = model.dtype
+    z = _to_unconstrained(theta0, bounds, dtype)
+    fixed = theta0.copy()
+    opt = default_optimizer() if optimizer is None else optimizer
+    update = _jitted_update(opt)
+    zj = jnp.asarray(z, dtype)
+    state = opt.init(zj)
+    best_theta = theta0.copy()
+    best_loss = np.full(nstarts, np.inf)
+    iters = np.zeros(nstarts, int)
+    gtol = 1e-8 if dtype == jnp.float64 else 1e-4
+    stall_tol = 1e-9 if dtype == jnp.float64 else 1e-5
+    stalled = 0
+    for _ in range(max_iter):
+        z = np.asarray(zj, float)
+        theta = np.where(mask[None, :], _to_natural(z, bounds), fixed)
+        r, J, _ = model.evaluate(theta, rows)
+        loss = _loss(r)
+        improved = np.isfinite(loss) & (loss < best_loss)
+        gain = np.isfinite(loss) & (loss < best_loss * (1.0 - stall_tol) - stall_tol**2)
+        stalled = 0 if np.any(gain) else stalled + 1
+        best_loss = np.where(improved, loss, best_loss)
+        best_theta = np.where(improved[:, None], theta, best_theta)
+        iters += 1
+        gz = np.einsum("sbk,sb->sk", J, r) * _dnatural_dz(z, bounds) * mask[None, :]
+        gz = np.where(np.isfinite(gz), gz, 0.0)
+        bar.update(1)
+        if stalled >= _STALL or np.all(
+            np.max(np.abs(gz), axis=-1) <= gtol * np.maximum(loss, gtol)
+        ):
+            break
+        updates, state = update(jnp.asarray(gz, dtype), state, zj)
+        zj = optax.apply_updates(zj, updates)
+    theta, loss, lm_iters, done = _lm_polish(
+        model, rows, best_theta.copy(), mask, bounds, tol, polish_iter, bar
+    )
+    return theta, loss, iters + lm_iters, done
+
+
+# ---------------------------------------------------------------------------- rule comparison
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Comparison:
+    """Fits of several rules to the same data ([`jaximpact.compare_rules`][]).
+
+    **Fields:** `fits` (a tuple of [`jaximpact.FitResult`][], in the order of the rules), `data`
+    (the data set's name), `n_points`, `quantities`, `min_angle`, `max_angle`, `setup`.
+    """
+
+    fits: tuple[FitResult, ...]
+    data: str
+    n_points: int
+    quantities: tuple[str, ...]
+    min_angle: float | None
+    max_angle: float | None
+    setup: SphereSetup
+
+    def __getitem__(self, rule: str) -> FitResult:
+        for f in self.fits:
+            if f.rule == rule:
+                return f
+        raise KeyError(rule)
+
+    @property
+    def best(self) -> FitResult:
+        """The fit with the lowest AIC."""
+        return min(self.fits, key=lambda f: f.aic)
+
+    def table(self) -> str:
+        """The comparison as a text table: fitted values with standard errors, RMS residual per
+        quantity, AIC (and its difference from the best), convergence."""
+        sel = []
+        if self.min_angle is not None:
+            sel.append(f">= {self.min_angle:g} deg")
+        if self.max_angle is not None:
+            sel.append(f"<= {self.max_angle:g} deg")
+        head = (
+            f"{self.data}: {self.n_points} points"
+            + (f" ({', '.join(sel)})" if sel else "")
+            + f"; {self.setup.summary()}"
+        )
+        short = {
+            "normal_cor": "normal_cor",
+            "tangential_cor": "tangential_cor",
+            "loss_coefficient": "loss_coef",
+            "rebound_spin_rad_s": "spin [rad/s]",
+            "rebound_angle_deg": "angle [deg]",
+        }
+        cols = ["rule", "mu", "coefficient"] + [f"rms {short[q]}" for q in self.quantities]
+        cols += ["AIC", "dAIC", "conv"]
+        best = self.best.aic
+        rows = []
+        for f in self.fits:
+            row = [f.rule, _pm_cell(f.mu, f.stderr["mu"], "mu" in f.fitted)]
+            row.append(
+                f"{f.symbol} = "
+                + _pm_cell(f.coefficient, f.stderr["coefficient"], "coef" in f.fitted)
+            )
+            row += [f"{f.rms[q]:.4g}" for q in self.quantities]
+            row += [f"{f.aic:.2f}", f"{f.aic - best:.2f}", "yes" if f.converged else "NO"]
+            bound = [k for k, v in f.at_bound.items() if v]
+            if bound:
+                row[-1] += " (at bound: " + ", ".join(bound) + ")"
+            rows.append(row)
+        widths = [max(len(c), *(len(r[i]) for r in rows)) for i, c in enumerate(cols)]
+        line = "  ".join(c.ljust(w) for c, w in zip(cols, widths))
+        out = [head, line, "  ".join("-" * w for w in widths)]
+        out += ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
+        return "\n".join(x.rstrip() for x in out)
+
+    def to_dict(self) -> dict:
+        """`{"data": {...}, "fits": [FitResult.to_dict(), ...]}`, JSON-ready."""
+        return {
+            "data": {
+                "name": self.data,
+                "n_points": self.n_points,
+                "quantities": list(self.quantities),
+                "min_angle": self.min_angle,
+                "max_angle": self.max_angle,
+                "setup": self.setup.summary(),
+            },
+            "fits": [f.to_dict() for f in self.fits],
+        }
+
+
+def _pm_cell(value, se, fitted) -> str:
+    if not fitted:
+        return f"{value:.4f} (fixed)"
+    if se is None or not math.isfinite(se):
+        return f"{value:.4f}"
+    return f"{value:.4f} +- {se:.4f}"
+
+
+def compare_rules(
+    data: Dataset | str | os.PathLike,
+    *,
+    rules: Sequence[str | type[AbstractRule]] = tuple(RULES),
+    progress: bool | None = None,
+    **kwargs,
+) -> Comparison:
+    """Fit each rule to the same data (keyword arguments as for [`jaximpact.fit`][], except `rule`
+    and `coef`, which would differ per rule; `fit`, `mu` and the selection apply to every rule).
+
+    **Returns:** a [`jaximpact.Comparison`][]: `.table()` for text, `.to_dict()` for JSON.
+    """
+    if "rule" in kwargs:
+        raise TypeError("compare_rules: pass rules=[...], not rule=")
+    coef = kwargs.pop("coef", None)
+    selected = _prepare(
+        data,
+        particle=kwargs.pop("particle", None),
+        setup=kwargs.pop("setup", None),
+        min_angle=kwargs.get("min_angle"),
+        max_angle=kwargs.get("max_angle"),
+        quantities=kwargs.pop("quantities", None),
+    )
+    fits = []
+    for r in rules:
+        cls = _rule_class(r)
+        c = coef
+        if c is not None:
+            lo, hi = cls.bounds
+            if not lo <= c <= hi:
+                raise ValueError(
+                    f"compare_rules: coef={c!r} is outside the {cls.name} range [{lo}, {hi}]"
+                )
+        fits.append(fit(selected, rule=cls, coef=c, progress=progress, **kwargs))
+    return Comparison(
+        fits=tuple(fits),
+        data=selected.name,
+        n_points=len(selected),
+        quantities=selected.quantities(),
+        min_angle=kwargs.get("min_angle"),
+        max_angle=kwargs.get("max_angle"),
+        setup=selected.setup,
+    )

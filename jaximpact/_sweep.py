@@ -1,0 +1,1635 @@
+"""`jaximpact.sweep`: one scene evaluated over a grid or a table of inputs, in memory-bounded chunks,
+sharded over devices, with a status per row.
+
+How a sweep runs:
+
+- The inputs are enumerated lazily (a Cartesian `grid` in C order, last axis fastest, or the rows of a
+  `table`), once per rule; rows are ordered rule-major.
+- Rows go through `jax.jit(jax.vmap(...))` of the scene's solve in chunks whose size comes from
+  `memory_budget_bytes`. Every chunk has the same shape (the last one is padded and the padding
+  dropped), so one compiled program serves the whole sweep, and the chunk size never changes a result.
+- Each chunk is placed with `NamedSharding(mesh, PartitionSpec("batch"))` on a one-axis mesh of the
+  chosen devices, so the batch is split over them and the output stays sharded. In a multi-process
+  run (`jax.distributed.initialize`) every process makes the same `sweep` call; each feeds only the
+  rows of its own devices (`jax.make_array_from_process_local_data`) and receives the gathered result.
+- `solve(..., throw=False)` inside `vmap`: a bad row (NaN input, negative `mu`, coefficient out of
+  range, a failed integration) gets its status and NaN values; the other rows are untouched.
+- Only what is needed is simulated: the sphere (tangentially isotropic `C`), every planar scene and
+  every frictionless one are closed form and never trace the ODE path. For a 3-D scene with friction
+  the closed-form kernel also reports which rows' slip direction can turn; only those rows are
+  gathered into smaller chunks that go through diffrax.
+"""
+
+import collections
+import dataclasses
+import decimal
+import math
+import os
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._closed_form import safe_norm, turn_rate
+from ._observables import OBSERVABLES, sphere_rebound
+from ._restitution import RULES
+from ._solution import STATUS_NAMES
+from ._solve import solve
+
+__all__ = [
+    "REGIMES",
+    "SCENES",
+    "SweepResult",
+    "parse_values",
+    "sweep",
+]
+
+#: The regimes of a collision (the `regime` column): slip throughout (also frictionless contacts and
+#: slip that stops exactly at the end), stick (ends on the line of no slip), reversal (slip stopped,
+#: then resumed in a new fixed direction: slip reversal in 2-D, resumption along theta0 (3.6) in
+#: 3-D), no impact (a separating or resting contact) and failed (any other non-successful status).
+REGIMES: tuple[str, ...] = ("slip", "stick", "reversal", "no_impact", "failed")
+
+#: The built-in scenes; `scene` may also be a callable (see `sweep`).
+SCENES: tuple[str, ...] = ("sphere", "rod", "generic")
+
+_SUCCESS = STATUS_NAMES.index("successful")
+_NO_IMPACT = STATUS_NAMES.index("no_impact")
+_CATEGORIES = {"rule": None, "status": STATUS_NAMES, "regime": REGIMES}
+_SOLVE_OPTIONS = ("rtol", "atol", "solver", "max_steps", "stick_tol", "path", "adjoint")
+_MIN_ROWS_PER_DEVICE = 8
+# Estimated working memory per row beyond inputs and outputs (XLA temporaries), generous; the compiled
+# program's own memory analysis is checked against the budget after compilation.
+_TEMP_BYTES_CF = 4096
+_TEMP_BYTES_ODE = 65536
+_MAX_ODE_CHUNK = 1024
+
+
+# --------------------------------------------------------------------------------------------------
+# Value lists and ranges ("0:89:0.5")
+
+
+def _decimal(text: str, what: str) -> decimal.Decimal:
+    try:
+        d = decimal.Decimal(text.strip())
+    except decimal.InvalidOperation:
+        raise ValueError(f"{what}: {text.strip()!r} is not a number") from None
+    if not d.is_finite():
+        raise ValueError(f"{what}: range bounds and steps must be finite, got {text.strip()!r}")
+    return d
+
+
+def parse_values(text: str, name: str = "values", max_values: int = 10**9) -> np.ndarray:
+    """Parse a value list: a single number, a comma-separated list, or a range `start:stop:step`
+    (or several of these, comma-separated). A range includes `stop` when it falls on the grid
+    (`0:89:0.5` has 179 values, `0:1:0.3` is `0, 0.3, 0.6, 0.9`); values are computed in decimal, so
+    `0:1:0.1` gives exactly the floats `0.1, 0.2, ...` that `float("0.1")` gives.
+
+    Raises `ValueError` with a one-line message naming `name` for malformed input.
+    """
+    if not isinstance(text, str):
+        raise ValueError(f"{name}: expected a string such as '0:89:0.5' or '1,2,5', got {text!r}")
+    items = [t.strip() for t in text.split(",")]
+    if not text.strip() or any(not t for t in items):
+        raise ValueError(
+            f"{name}: empty value in {text!r}; expected a number, a comma-separated list or a range "
+            "start:stop:step such as 0:89:0.5"
+        )
+    chunks = []
+    for item in items:
+        if ":" not in item:
+            try:
+                chunks.append(np.array([float(item)]))
+            except ValueError:
+                raise ValueError(f"{name}: {item!r} is not a number") from None
+            continue
+        parts = item.split(":")
+        if len(parts) != 3:
+            raise ValueError(
+                f"{name}: malformed range {item!r}; expected start:stop:step, e.g. 0:89:0.5"
+            )
+        what = f"{name}: range {item!r}"
+        start, stop, step = (_decimal(p, what) for p in parts)
+        if step == 0:
+            raise ValueError(f"{what}: the step must be nonzero")
+        span = (stop - start) / step
+        if span < 0:
+            raise ValueError(
+                f"{what}: the step {step} never reaches the stop {stop} from {start}; use a "
+                f"{'negative' if stop < start else 'positive'} step"
+            )
+        n = int(span.to_integral_value(rounding=decimal.ROUND_FLOOR)) + 1
+        if n > max_values:
+            raise ValueError(f"{what}: {n} values is more than the limit {max_values}")
+        places = max(0, *(-int(p.as_tuple().exponent) for p in (start, step)))
+        scale = 10**places
+        s0, ds = int(start * scale), int(step * scale)
+        if places <= 15 and max(abs(s0), abs(s0 + (n - 1) * ds)) < 2**53:
+            # Integers exactly, then one correctly rounded division: equal to float(Decimal).
+            vals = (s0 + ds * np.arange(n, dtype=np.int64)).astype(np.float64) / scale
+        else:
+            vals = float(start) + float(step) * np.arange(n, dtype=np.float64)
+        chunks.append(vals)
+    return np.concatenate(chunks)
+
+
+# --------------------------------------------------------------------------------------------------
+# Scenes: their inputs and the per-row kernel
+
+
+@dataclasses.dataclass(frozen=True)
+class _Spec:
+    """A built-in scene's inputs: `defaults` (None = optional, absent unless given), `required`."""
+
+    name: str
+    inputs: tuple[str, ...]
+    defaults: dict
+    required: tuple[str, ...]
+    static: tuple[str, ...]  # static keyword options (not sweepable)
+
+
+_SPHERE = _Spec(
+    "sphere",
+    (
+        "angle_deg",
+        "speed_m_s",
+        "spin_rad_s",
+        "spin_x_rad_s",
+        "spin_z_rad_s",
+        "mu",
+        "coef",
+        "radius",
+        "mass",
+        "inertia",
+    ),
+    {
+        "speed_m_s": 1.0,
+        "spin_rad_s": 0.0,
+        "spin_x_rad_s": None,
+        "spin_z_rad_s": None,
+        "radius": 1.0,
+        "mass": 1.0,
+        "inertia": None,
+    },
+    ("angle_deg", "mu", "coef"),
+    ("particle",),
+)
+_ROD = _Spec(
+    "rod",
+    (
+        "angle_deg",
+        "speed_m_s",
+        "v_n",
+        "v_t",
+        "phi",
+        "half_length",
+        "mass",
+        "inertia",
+        "omega",
+        "mu",
+        "coef",
+    ),
+    {
+        "angle_deg": None,
+        "speed_m_s": None,
+        "v_n": None,
+        "v_t": None,
+        "phi": math.pi / 4,
+        "half_length": 1.0,
+        "mass": 1.0,
+        "inertia": None,
+        "omega": 0.0,
+    },
+    ("mu", "coef"),
+    (),
+)
+_GENERIC = _Spec("generic", ("C", "v_minus", "mu", "coef"), {}, ("C", "v_minus", "mu", "coef"), ())
+_SPECS = {"sphere": _SPHERE, "rod": _ROD, "generic": _GENERIC}
+
+
+def _components(dim: int) -> tuple[str, ...]:
+    return ("t1", "t2", "n") if dim == 3 else ("t", "n")
+
+
+def _energy_gain(v_minus, v_plus, impulse, energy_change):
+    """`Delta T > 0` beyond the rounding of Kelvin's formula (2.5), `0.5 (V- + V+, I)`: the bound is
+    a few eps times the magnitudes of its terms. NaN (invalid rows) is no gain."""
+    eps = jnp.finfo(energy_change.dtype).eps
+    scale = jnp.sum((jnp.abs(v_minus) + jnp.abs(v_plus)) * jnp.abs(impulse))
+    return energy_change > 64 * eps * scale
+
+
+def _regime(sol):
+    code = sol.status_code
+    return jnp.where(
+        code == _NO_IMPACT,
+        3,
+        jnp.where(code != _SUCCESS, 4, jnp.where(sol.stuck, 1, jnp.where(sol.reversed, 2, 0))),
+    ).astype(jnp.int8)
+
+
+def _solution_columns(sol, comps, I=None, v_plus=None) -> dict:
+    I = sol.impulse if I is None else I
+    v_plus = sol.v_plus if v_plus is None else v_plus
+    out = {}
+    for i, c in enumerate(comps):
+        out[f"impulse_{c}"] = I[i]
+    for i, c in enumerate(comps):
+        out[f"v_plus_{c}"] = v_plus[i]
+    for name in (
+        "energy_change",
+        "energy_change_integral",
+        "normal_work",
+        "p_compression",
+        "p_min_energy",
+        "p_end",
+        "p_stick",
+        "stuck",
+        "reversed",
+    ):
+        out[name] = getattr(sol, name)
+    for name, value in sol.coefficients.as_dict().items():
+        out[f"coef_{name}"] = value
+    out["num_steps"] = sol.num_steps
+    out["used_ode"] = sol.used_ode
+    out["regime"] = _regime(sol)
+    out["status"] = sol.status_code.astype(jnp.int8)
+    return out
+
+
+def _sphere_row(g, *, rule_cls, static, solve_options):
+    three_d = static["three_d"]
+    dtype = g["angle_deg"].dtype
+    if three_d:
+        zero = jnp.zeros((), dtype)
+        spin = jnp.stack(
+            [g.get("spin_x_rad_s", zero), g["spin_rad_s"], g.get("spin_z_rad_s", zero)]
+        )
+    else:
+        spin = g["spin_rad_s"]
+    mu = None if static["frictionless"] else g["mu"]
+    opts = {"path": "closed_form", **solve_options}
+    o = sphere_rebound(
+        g["angle_deg"],
+        g["speed_m_s"],
+        mu=mu,
+        rule=rule_cls(g["coef"]),
+        radius=g["radius"],
+        mass=g["mass"],
+        inertia=g.get("inertia"),
+        spin=spin,
+        particle=static["particle"],
+        throw=False,
+        **opts,
+    )
+    sol = o.solution
+    if three_d:
+        I, v_plus = sol.impulse, sol.v_plus
+    else:
+        z = jnp.zeros((), dtype)
+        I = jnp.stack([sol.impulse[0], z, sol.impulse[1]])
+        v_plus = jnp.stack([sol.v_plus[0], z, sol.v_plus[1]])
+    m, R = g["mass"], g["radius"]
+    J = 0.4 * m * R * R if g.get("inertia") is None else g["inertia"]
+    k_t = 1.0 / m if static["particle"] else 1.0 / m + R * R / J
+    CI = jnp.stack([k_t * I[0], k_t * I[1], I[2] / m])
+    out = {name: getattr(o, name) for name in OBSERVABLES}
+    for i, c in enumerate("xyz"):
+        out[f"centre_velocity_{c}"] = o.velocity[i]
+    for i, c in enumerate("xyz"):
+        out[f"angular_velocity_{c}"] = o.spin[i]
+    out.update(_solution_columns(sol, ("t1", "t2", "n"), I, v_plus))
+    out["energy_gain"] = _energy_gain(v_plus - CI, v_plus, I, sol.energy_change)
+    return out
+
+
+def _rod_row(g, *, rule_cls, static, solve_options):
+    from ._bodies import rod_on_plane
+
+    if static["velocity"] == "nt":
+        v_n, v_t = g["v_n"], g["v_t"]
+    else:
+        a = jnp.deg2rad(g["angle_deg"])
+        v_n, v_t = -g["speed_m_s"] * jnp.cos(a), g["speed_m_s"] * jnp.sin(a)
+    m, L = g["mass"], g["half_length"]
+    J = m * L * L / 3.0 if g.get("inertia") is None else g["inertia"]
+    scene = rod_on_plane(
+        half_length=L, mass=m, inertia=J, phi=g["phi"], v_n=v_n, v_t=v_t, omega=g["omega"]
+    )
+    return _scene_columns(scene.C, scene.v_minus, scene, g, rule_cls, static, solve_options)
+
+
+def _scene_columns(C, v, scene, g, rule_cls, static, solve_options, path=None):
+    mu = None if static["frictionless"] else g["mu"]
+    opts = dict(solve_options)
+    if path is not None:
+        opts["path"] = path
+    sol = solve(C, v, mu=mu, rule=rule_cls(g["coef"]), throw=False, **opts)
+    out = {}
+    if scene is not None:
+        out["loss_coefficient"] = -sol.energy_change / scene.kinetic_energy()
+    out.update(_solution_columns(sol, _components(C.shape[0])))
+    out["energy_gain"] = _energy_gain(v, sol.v_plus, sol.impulse, sol.energy_change)
+    return out
+
+
+def _ode_mask(C, v, mu):
+    """Rows whose slip direction can turn: a superset of the rows that `solve(path="auto")`
+    integrates (any initial slip, `mu > 0`, and a turn rate above a quarter of solve's threshold),
+    so that the closed form serves exactly the others; a row of the superset that solve itself
+    closes in closed form costs nothing in the while loop."""
+    Cs = 0.5 * (C + C.T)
+    vscale = safe_norm(v)
+    eps = jnp.finfo(C.dtype).eps
+    can = (safe_norm(v[:-1]) > 0) & (mu > 0)
+    turning = turn_rate(Cs, v, mu) > 16 * eps * jnp.trace(Cs) * vscale
+    ok = jnp.all(jnp.isfinite(C)) & jnp.all(jnp.isfinite(v)) & jnp.isfinite(mu)
+    return can & turning & ok
+
+
+def _generic_row(g, *, rule_cls, static, solve_options, scene_fn=None, mode="cf"):
+    """A generic scene: `C`, `v_minus` from the row, or from a user callable."""
+    scene = None
+    if scene_fn is None:
+        C, v = g["C"], g["v_minus"]
+    else:
+        kwargs = {k: val for k, val in g.items() if k not in ("mu", "coef")}
+        made = scene_fn(**kwargs)
+        if hasattr(made, "C") and hasattr(made, "v_minus"):
+            scene = made
+            C, v = made.C, made.v_minus
+        else:
+            C, v = made
+        C = jnp.asarray(C, g["coef"].dtype)
+        v = jnp.asarray(v, g["coef"].dtype)
+    path = None
+    if static["partition"]:
+        path = "closed_form" if mode == "cf" else "auto"
+    out = _scene_columns(C, v, scene, g, rule_cls, static, solve_options, path=path)
+    if static["partition"] and mode == "cf":
+        out["_needs_ode"] = _ode_mask(C, v, g["mu"])
+    return out
+
+
+# --------------------------------------------------------------------------------------------------
+# Inputs
+
+
+class _Inputs:
+    """The input rows, enumerated lazily: a grid (C order), a table, or a single row of constants.
+
+    `swept` maps names to (values, per-row shape); `consts` maps names to numpy constants."""
+
+    def __init__(self, *, grid, table, consts, dtype, shapes):
+        self.dtype = dtype
+        self.consts = consts
+        self.shapes = shapes  # per-row shape of every input (swept or constant)
+        self.grid = None
+        self.table = None
+        if grid is not None:
+            self.grid = grid
+            self.grid_shape = tuple(len(v) for v in grid.values())
+            self.n = int(np.prod(self.grid_shape, dtype=np.int64)) if grid else 1
+        elif table is not None:
+            self.table = table
+            self.n = len(next(iter(table.values()))) if table else 1
+        else:
+            self.n = 1
+        self.swept = tuple((grid or table or {}).keys())
+
+    def take(self, start: int, stop: int) -> dict[str, np.ndarray]:
+        """Rows `[start, stop)` of the swept inputs, cast to the sweep's dtype."""
+        if self.grid is not None:
+            idx = np.unravel_index(np.arange(start, stop, dtype=np.int64), self.grid_shape)
+            return {k: np.asarray(v[i], self.dtype) for (k, v), i in zip(self.grid.items(), idx)}
+        if self.table is not None:
+            return {k: np.asarray(v[start:stop], self.dtype) for k, v in self.table.items()}
+        return {}
+
+    def take_index(self, index: np.ndarray) -> dict[str, np.ndarray]:
+        if self.grid is not None:
+            idx = np.unravel_index(index, self.grid_shape)
+            return {k: np.asarray(v[i], self.dtype) for (k, v), i in zip(self.grid.items(), idx)}
+        if self.table is not None:
+            return {k: np.asarray(v[index], self.dtype) for k, v in self.table.items()}
+        return {}
+
+    def column(self, name: str) -> np.ndarray:
+        """The full column of an input over all input rows (a broadcast view for a constant)."""
+        if name in self.consts:
+            value = np.asarray(self.consts[name], self.dtype)
+            return np.broadcast_to(value, (self.n,) + value.shape)
+        if self.grid is not None:
+            axis = list(self.grid).index(name)
+            shape = [1] * len(self.grid_shape)
+            shape[axis] = self.grid_shape[axis]
+            values = np.asarray(self.grid[name], self.dtype)
+            idx = np.broadcast_to(
+                np.arange(self.grid_shape[axis]).reshape(shape), self.grid_shape
+            ).ravel()
+            return values[idx]
+        return np.asarray(self.table[name], self.dtype)
+
+
+def _as_numeric(value, where: str) -> np.ndarray:
+    arr = np.asarray(value)
+    if arr.dtype == object or not (
+        np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.bool_)
+    ):
+        raise ValueError(f"{where}: expected numbers, got {arr.dtype} values")
+    if np.iscomplexobj(arr):
+        raise ValueError(f"{where}: expected real numbers, got complex values")
+    return arr
+
+
+def _table_items(table) -> dict:
+    if hasattr(table, "columns") and hasattr(table, "to_numpy") and not isinstance(table, Mapping):
+        return {str(c): table[c].to_numpy() for c in table.columns}  # a pandas DataFrame
+    if not isinstance(table, Mapping):
+        raise ValueError(
+            "table must be a mapping of input names to arrays (or a pandas DataFrame); got "
+            f"{type(table).__name__}"
+        )
+    return dict(table)
+
+
+def _rule_names(rules) -> tuple[str, ...]:
+    if isinstance(rules, str):
+        rules = tuple(RULES) if rules.lower() == "all" else (rules,)
+    try:
+        names = tuple(str(r).lower() for r in rules)
+    except TypeError:
+        raise ValueError(
+            f"rules must be a rule name, a sequence of names or 'all'; got {rules!r}"
+        ) from None
+    if not names:
+        raise ValueError("rules: give at least one rule (newton, poisson, stronge, ivanov or all)")
+    for r in names:
+        if r not in RULES:
+            raise ValueError(
+                f"rules: unknown rule {r!r}; expected one of {', '.join(RULES)} or 'all'"
+            )
+    if len(set(names)) != len(names):
+        raise ValueError(f"rules: {names} names a rule twice")
+    return names
+
+
+# --------------------------------------------------------------------------------------------------
+# Compilation cache and device placement
+
+
+_COMPILED: "collections.OrderedDict[Any, Any]" = collections.OrderedDict()
+_COMPILED_MAX = 48
+
+
+def _cache_get(key):
+    if key is None or key not in _COMPILED:
+        return None
+    _COMPILED.move_to_end(key)
+    return _COMPILED[key]
+
+
+def _cache_put(key, value):
+    if key is None:
+        return
+    _COMPILED[key] = value
+    while len(_COMPILED) > _COMPILED_MAX:
+        _COMPILED.popitem(last=False)
+
+
+def _hashable(x):
+    try:
+        hash(x)
+    except TypeError:
+        return None
+    return x
+
+
+def clear_cache() -> None:
+    """Forget the compiled sweep kernels (they are kept between calls with the same signature)."""
+    _COMPILED.clear()
+
+
+class _Placement:
+    """Devices, mesh and shardings, and the moves between host and devices."""
+
+    def __init__(self, devices):
+        if devices is None:
+            devs = list(jax.devices())
+        elif isinstance(devices, (int, np.integer)) and not isinstance(devices, bool):
+            n = int(devices)
+            local = jax.local_devices()
+            if n < 1:
+                raise ValueError(f"devices must be >= 1, got {n}")
+            if n > len(local):
+                raise ValueError(
+                    f"devices={n} but only {len(local)} local device(s) are available; on a CPU, "
+                    f"simulate more with XLA_FLAGS=--xla_force_host_platform_device_count={n} "
+                    f"(or jax.config.update('jax_num_cpu_devices', {n})) set before JAX starts"
+                )
+            devs = list(local[:n])
+        else:
+            devs = list(devices)
+            if not devs:
+                raise ValueError("devices: an empty list of devices")
+        self.devices = devs
+        self.n = len(devs)
+        me = jax.process_index()
+        self.multiprocess = any(d.process_index != me for d in devs)
+        self.mesh = jax.sharding.Mesh(np.array(devs), ("batch",))
+        self.batch = jax.sharding.NamedSharding(self.mesh, jax.sharding.PartitionSpec("batch"))
+        self.replicated = jax.sharding.NamedSharding(self.mesh, jax.sharding.PartitionSpec())
+        self.key = tuple((d.platform, d.id) for d in devs)
+
+    def put_batch(self, x: dict) -> dict:
+        if not self.multiprocess:
+            return jax.device_put(x, self.batch)
+        out = {}
+        for k, arr in x.items():
+            shape = arr.shape
+            index_map = self.batch.addressable_devices_indices_map(shape)
+            slices = sorted(
+                (idx[0].indices(shape[0])[:2] for idx in index_map.values()),
+                key=lambda s: s[0],
+            )
+            lo, hi = slices[0][0], slices[-1][1]
+            if sum(b - a for a, b in slices) == hi - lo:
+                out[k] = jax.make_array_from_process_local_data(self.batch, arr[lo:hi], shape)
+            else:  # this process's devices are not contiguous in the mesh
+                out[k] = jax.make_array_from_callback(shape, self.batch, lambda i, a=arr: a[i])
+        return out
+
+    def put_replicated(self, c: dict) -> dict:
+        if not self.multiprocess:
+            return jax.device_put(c, self.replicated)
+        return {
+            k: jax.make_array_from_callback(np.shape(v), self.replicated, lambda i, a=v: a[i])
+            for k, v in c.items()
+        }
+
+    def fetch(self, out: dict) -> dict:
+        if not self.multiprocess:
+            return {k: np.asarray(v) for k, v in out.items()}
+        from jax.experimental import multihost_utils
+
+        return {
+            k: np.asarray(v) for k, v in multihost_utils.process_allgather(out, tiled=True).items()
+        }
+
+
+class _Kernel:
+    """One compiled program: the row function vmapped over a chunk, jitted with the batch axis
+    sharded over the placement's mesh (`jit` of `vmap`: `shard_map` around diffrax events fails)."""
+
+    def __init__(self, row_fn, key, placement: _Placement, chunk: int):
+        self.row_fn = row_fn
+        self.key = key
+        self.placement = placement
+        self.chunk = chunk
+        self.compile_s = 0.0
+        self.memory = None
+        self._compiled = None
+
+    def compile(self, x_spec: dict, c_spec: dict) -> "_Kernel":
+        p = self.placement
+        ckey = None if self.key is None else (self.key, self.chunk, p.key)
+        cached = _cache_get(ckey)
+        if cached is not None:
+            self._compiled, self.memory = cached
+            return self
+        t0 = time.perf_counter()
+        f = jax.jit(
+            jax.vmap(self.row_fn, in_axes=(0, None)),
+            in_shardings=(p.batch, p.replicated),
+            out_shardings=p.batch,
+        )
+        x = {
+            k: jax.ShapeDtypeStruct((self.chunk,) + s, d, sharding=p.batch)
+            for k, (s, d) in x_spec.items()
+        }
+        c = {k: jax.ShapeDtypeStruct(s, d, sharding=p.replicated) for k, (s, d) in c_spec.items()}
+        self._compiled = f.lower(x, c).compile()
+        self.compile_s = time.perf_counter() - t0
+        try:
+            ma = self._compiled.memory_analysis()
+            self.memory = None if ma is None else int(ma.temp_size_in_bytes) * p.n
+        except Exception:  # not every backend reports it
+            self.memory = None
+        _cache_put(ckey, (self._compiled, self.memory))
+        return self
+
+    def __call__(self, x_dev, c_dev):
+        return self._compiled(x_dev, c_dev)
+
+
+# --------------------------------------------------------------------------------------------------
+# Output: in memory and streamed to files
+
+
+def _table_kind(path) -> str:
+    p = str(path).lower()
+    if p.endswith(".csv") or p.endswith(".csv.gz"):
+        return "csv"
+    if p.endswith(".parquet") or p.endswith(".pq"):
+        return "parquet"
+    raise ValueError(f"out: {str(path)!r} must end in .csv or .parquet")
+
+
+def _require(module: str, extra: str):
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise ImportError(
+            f"{module} is needed for this; install it with `pip install jaximpact[{extra}]` "
+            f"(or `pip install {module}`)"
+        ) from None
+
+
+def _frame_dict(columns: dict, categories: dict) -> dict:
+    """Columns ready for pandas: categoricals as `pandas.Categorical`."""
+    pd = _require("pandas", "tables")
+    out = {}
+    for k, v in columns.items():
+        if k in categories:
+            out[k] = pd.Categorical.from_codes(np.asarray(v, np.int64), categories=categories[k])
+        else:
+            out[k] = v
+    return out
+
+
+def _arrow_table(columns: dict, categories: dict):
+    pa = _require("pyarrow", "tables")
+    arrays, names = [], []
+    for k, v in columns.items():
+        if k in categories:
+            arrays.append(
+                pa.DictionaryArray.from_arrays(
+                    pa.array(np.asarray(v, np.int8)), pa.array(list(categories[k]))
+                )
+            )
+        else:
+            arrays.append(pa.array(np.ascontiguousarray(v)))
+        names.append(k)
+    return pa.Table.from_arrays(arrays, names=names)
+
+
+class _FileSink:
+    def __init__(self, path, categories):
+        self.path = str(path)
+        self.kind = _table_kind(path)
+        self.categories = categories
+        self.writer = None
+        self.first = True
+        if self.kind == "csv":
+            _require("pandas", "tables")
+        else:
+            _require("pyarrow", "tables")
+        d = os.path.dirname(os.path.abspath(self.path))
+        if not os.path.isdir(d):
+            raise ValueError(f"out: the directory {d!r} does not exist")
+
+    def write(self, columns: dict):
+        if self.kind == "csv":
+            pd = _require("pandas", "tables")
+            df = pd.DataFrame(_frame_dict(columns, self.categories))
+            df.to_csv(self.path, mode="w" if self.first else "a", header=self.first, index=False)
+        else:
+            pq = _require("pyarrow.parquet", "tables")
+            table = _arrow_table(columns, self.categories)
+            if self.writer is None:
+                self.writer = pq.ParquetWriter(self.path, table.schema)
+            self.writer.write_table(table)
+        self.first = False
+
+    def close(self):
+        if self.writer is not None:
+            self.writer.close()
+            self.writer = None
+
+
+# --------------------------------------------------------------------------------------------------
+# The result
+
+
+class SweepResult:
+    """The table of a sweep: one row per input combination and rule (rule-major), numpy columns.
+
+    **Attributes:**
+
+    - `scene`: the scene's name (or the callable's `__name__`).
+    - `rules`: the rules, in row order.
+    - `inputs`: the names of the input columns (swept and constant; vector inputs are flattened,
+      e.g. `C_00`, `v_minus_2`), then `rule`.
+    - `outputs`: the names of the output columns kept (see `sweep`'s `columns`).
+    - `swept`: the names of the inputs that vary (grid axes or table columns).
+    - `grid`: the grid's axes (name -> values) for a grid sweep, else None.
+    - `info`: how it ran: `rows`, `chunk_size`, `n_chunks`, `n_devices`, `n_processes`,
+      `memory_budget_bytes`, `bytes_per_row` (estimated working memory), `compile_s`, `run_s`,
+      `rows_per_s`, `n_ode_rows`, `ode_chunk_size`, `dtype`.
+
+    `result["name"]` is a column (`rule`, `status` and `regime` as arrays of names; their integer
+    codes by `result.codes(name)`); `columns` lists them in table order. `to_pandas()`, `to_csv(path)`
+    and `to_parquet(path)` write the table (pandas / pyarrow, `pip install jaximpact[tables]`).
+    """
+
+    def __init__(self, *, scene, rules, inputs_obj, input_columns, outputs, data, info, swept):
+        self.scene = scene
+        self.rules = tuple(rules)
+        self._inputs = inputs_obj
+        self._input_columns = tuple(input_columns)  # (column name, input name, component index)
+        self.outputs = tuple(outputs)
+        self._data = data  # output name -> np.ndarray over all rows
+        self.info = info
+        self.swept = tuple(swept)
+        self._categories = {"rule": self.rules, "status": STATUS_NAMES, "regime": REGIMES}
+        self._row_mask = None  # set by select(): a subset of the full rows
+
+    # -- structure --------------------------------------------------------------------------------
+    @property
+    def inputs(self) -> tuple[str, ...]:
+        return tuple(c for c, _, _ in self._input_columns) + ("rule",)
+
+    @property
+    def columns(self) -> tuple[str, ...]:
+        return self.inputs + self.outputs
+
+    @property
+    def grid(self) -> dict | None:
+        if self._inputs is None or self._inputs.grid is None:
+            return None
+        return {k: np.asarray(v) for k, v in self._inputs.grid.items()}
+
+    def __len__(self) -> int:
+        if self._row_mask is not None:
+            return int(self._row_mask.size)
+        return self._inputs.n * len(self.rules)
+
+    def __contains__(self, name) -> bool:
+        return name in self.columns
+
+    def __iter__(self):
+        return iter(self.columns)
+
+    def __repr__(self) -> str:
+        counts = ", ".join(f"{k}: {v}" for k, v in self.status_counts().items()) or "-"
+        return (
+            f"SweepResult(scene={self.scene!r}, rows={len(self)}, rules={self.rules}, "
+            f"swept={self.swept}, columns={len(self.columns)}, status={{{counts}}})"
+        )
+
+    # -- columns ----------------------------------------------------------------------------------
+    def _full_input(self, colname):
+        for c, name, comp in self._input_columns:
+            if c == colname:
+                col = self._inputs.column(name)
+                if comp is not None:
+                    col = col.reshape(col.shape[0], -1)[:, comp]
+                return col
+        raise KeyError(colname)
+
+    def codes(self, name: str) -> np.ndarray:
+        """The integer codes of a categorical column (`rule`, `status`, `regime`)."""
+        if name == "rule":
+            n_in = self._inputs.n
+            full = np.repeat(np.arange(len(self.rules), dtype=np.int8), n_in)
+            return full if self._row_mask is None else full[self._row_mask]
+        if name not in ("status", "regime"):
+            raise KeyError(f"{name!r} is not a categorical column (rule, status, regime)")
+        return self._raw(name)
+
+    def categories(self, name: str) -> tuple[str, ...]:
+        """The names of a categorical column's codes."""
+        return self._categories[name]
+
+    def _raw(self, name):
+        if name in self._data:
+            col = self._data[name]
+            return col if self._row_mask is None else col[self._row_mask]
+        if name in self.inputs and name != "rule":
+            col = self._full_input(name)
+            n_rules = len(self.rules)
+            if self._row_mask is None:
+                if col.strides and col.strides[0] == 0:  # a constant: stay a view
+                    return np.broadcast_to(col[:1], (col.shape[0] * n_rules,))
+                return np.tile(col, n_rules)
+            return col[self._row_mask % self._inputs.n]
+        if name == "rule":
+            return self.codes("rule")
+        raise KeyError(
+            f"no column {name!r} in this sweep; columns: {', '.join(self.columns)}"
+            + (
+                ""
+                if name not in _ALL_OUTPUTS
+                else " (it was not kept: pass columns='all' or name it in columns=)"
+            )
+        )
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name in self._categories:
+            names = np.asarray(self._categories[name], dtype=object)
+            return names[self.codes(name)]
+        return self._raw(name)
+
+    @property
+    def status(self) -> np.ndarray:
+        """The status name of every row (see `jaximpact.STATUS_NAMES`)."""
+        return self["status"]
+
+    @property
+    def status_code(self) -> np.ndarray:
+        return self.codes("status")
+
+    @property
+    def ok(self) -> np.ndarray:
+        """True where the status is `successful`."""
+        return self.codes("status") == _SUCCESS
+
+    def status_counts(self) -> dict[str, int]:
+        if "status" not in self._data:
+            return {}
+        counts = np.bincount(self.codes("status").astype(np.int64), minlength=len(STATUS_NAMES))
+        return {STATUS_NAMES[i]: int(c) for i, c in enumerate(counts) if c}
+
+    def to_dict(self) -> dict[str, np.ndarray]:
+        """Every column, categoricals as names."""
+        return {k: self[k] for k in self.columns}
+
+    def _raw_dict(self) -> dict[str, np.ndarray]:
+        return {k: (self.codes(k) if k in self._categories else self._raw(k)) for k in self.columns}
+
+    # -- selection ----------------------------------------------------------------------------------
+    def select(self, **conditions) -> "SweepResult":
+        """The rows where every named column equals the given value (or is in the given list), e.g.
+        `result.select(rule="ivanov", mu=0.12)`."""
+        mask = np.ones(len(self), bool)
+        for name, want in conditions.items():
+            if name not in self.columns:
+                raise ValueError(f"select: no column {name!r}; columns: {', '.join(self.columns)}")
+            values = self[name]
+            wants = list(want) if isinstance(want, (list, tuple, set, np.ndarray)) else [want]
+            if name in self._categories:
+                unknown = [w for w in wants if w not in self._categories[name]]
+                if unknown:
+                    raise ValueError(
+                        f"select: {name} has no value {unknown[0]!r}; values: "
+                        f"{', '.join(self._categories[name])}"
+                    )
+            mask &= np.isin(values, np.asarray(wants, dtype=values.dtype))
+        rows = np.nonzero(mask)[0]
+        if self._row_mask is not None:
+            rows = self._row_mask[rows]
+        out = SweepResult(
+            scene=self.scene,
+            rules=self.rules,
+            inputs_obj=self._inputs,
+            input_columns=self._input_columns,
+            outputs=self.outputs,
+            data=self._data,
+            info=self.info,
+            swept=self.swept,
+        )
+        out._row_mask = rows
+        return out
+
+    # -- tables -------------------------------------------------------------------------------------
+    def to_pandas(self):
+        """A `pandas.DataFrame` (rule, status and regime as categoricals)."""
+        pd = _require("pandas", "tables")
+        return pd.DataFrame(_frame_dict(self._raw_dict(), self._categories))
+
+    def to_csv(self, path, **kwargs) -> None:
+        """Write the table as CSV (via pandas; `kwargs` go to `DataFrame.to_csv`)."""
+        kwargs.setdefault("index", False)
+        self.to_pandas().to_csv(path, **kwargs)
+
+    def to_parquet(self, path, **kwargs) -> None:
+        """Write the table as Parquet (via pyarrow; categoricals dictionary-encoded)."""
+        pq = _require("pyarrow.parquet", "tables")
+        pq.write_table(_arrow_table(self._raw_dict(), self._categories), str(path), **kwargs)
+
+
+# Output columns in table order (a superset across scenes; each scene keeps those it has).
+def _output_names(scene_kind, comps, with_loss):
+    names = []
+    if scene_kind == "sphere":
+        names += list(OBSERVABLES)
+        names += [f"centre_velocity_{c}" for c in "xyz"]
+        names += [f"angular_velocity_{c}" for c in "xyz"]
+    elif with_loss:
+        names.append("loss_coefficient")
+    names += [f"impulse_{c}" for c in comps] + [f"v_plus_{c}" for c in comps]
+    names += [
+        "energy_change",
+        "energy_change_integral",
+        "normal_work",
+        "p_compression",
+        "p_min_energy",
+        "p_end",
+        "p_stick",
+        "stuck",
+        "reversed",
+        "coef_newton",
+        "coef_poisson",
+        "coef_stronge",
+        "coef_ivanov",
+        "energy_gain",
+        "regime",
+        "num_steps",
+        "used_ode",
+        "status",
+    ]
+    return names
+
+
+_ALL_OUTPUTS = set(_output_names("sphere", ("t1", "t2", "n", "t"), True))
+_OBSERVABLE_SET = {
+    "sphere": list(OBSERVABLES) + ["regime", "energy_gain", "status"],
+    "other": [
+        "loss_coefficient",
+        "coef_newton",
+        "coef_poisson",
+        "coef_stronge",
+        "coef_ivanov",
+        "regime",
+        "energy_gain",
+        "status",
+    ],
+}
+
+
+def _select_columns(spec, available, what) -> list[str]:
+    if spec is None or (isinstance(spec, str) and spec == "all"):
+        return list(available)
+    if isinstance(spec, str) and spec == "observables":
+        key = "sphere" if "normal_cor" in available else "other"
+        return [c for c in available if c in _OBSERVABLE_SET[key]]
+    if isinstance(spec, str):
+        spec = [spec]
+    try:
+        wanted = list(spec)
+    except TypeError:
+        raise ValueError(
+            f"{what}: expected 'all', 'observables' or a list of column names; got {spec!r}"
+        ) from None
+    unknown = [c for c in wanted if c not in available]
+    if unknown:
+        raise ValueError(
+            f"{what}: unknown column {unknown[0]!r}; this scene's output columns: "
+            f"{', '.join(available)}"
+        )
+    keep = set(wanted) | {"status"}
+    return [c for c in available if c in keep]
+
+
+# --------------------------------------------------------------------------------------------------
+# sweep
+
+
+def _default_budget() -> int:
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        total = 8 * 2**30
+    return int(min(max(total // 4, 2**28), 2**34))
+
+
+def _next_pow2(n: int) -> int:
+    return 1 << max(0, int(n - 1).bit_length())
+
+
+def _want_progress(progress, n_chunks):
+    if progress is False or (progress is None and n_chunks <= 1):
+        return None
+    try:
+        from tqdm.auto import tqdm
+    except ImportError:
+        if progress:
+            _require("tqdm", "progress")
+        return None
+    if progress is None and not (hasattr(sys.stderr, "isatty") and sys.stderr.isatty()):
+        return None
+    return tqdm
+
+
+@dataclasses.dataclass
+class _Plan:
+    """A validated sweep: what to evaluate, before any device work."""
+
+    kind: str  # sphere, rod, generic, callable
+    scene_name: str
+    scene_fn: Callable | None
+    rules: tuple[str, ...]
+    solve_options: dict
+    dtype: np.dtype
+    static: dict
+    inputs: _Inputs
+    available: list[str]  # output columns of this scene, in table order
+
+    @property
+    def x_spec(self) -> dict:
+        return {k: (self.inputs.shapes[k], self.dtype) for k in self.inputs.swept}
+
+    @property
+    def c_spec(self) -> dict:
+        return {k: (self.inputs.shapes[k], self.dtype) for k in self.inputs.consts}
+
+    @property
+    def partition(self) -> bool:
+        return bool(self.static.get("partition"))
+
+    def row(self, rule_name: str, mode: str = "cf"):
+        """The per-row function `(x, c) -> dict of outputs` of one rule."""
+        rule_cls = RULES[rule_name]
+        static, solve_options = self.static, self.solve_options
+        if self.kind == "sphere":
+            base, extra = _sphere_row, {}
+        elif self.kind == "rod":
+            base, extra = _rod_row, {}
+        else:
+            base, extra = _generic_row, {"scene_fn": self.scene_fn, "mode": mode}
+
+        def row(x, c):
+            return base(
+                {**c, **x}, rule_cls=rule_cls, static=static, solve_options=solve_options, **extra
+            )
+
+        return row
+
+    def kernel_key(self, rule_name: str, mode: str):
+        """A hashable key of the compiled program (None: do not cache)."""
+        scene_key = self.kind if self.scene_fn is None else _hashable(self.scene_fn)
+        opts = [(k, _hashable(v)) for k, v in sorted(self.solve_options.items())]
+        if scene_key is None or any(v is None for _, v in opts):
+            return None
+        spec = lambda d: tuple(sorted((k, s, str(t)) for k, (s, t) in d.items()))  # noqa: E731
+        return (
+            scene_key,
+            rule_name,
+            mode,
+            tuple(sorted(self.static.items())),
+            tuple(opts),
+            spec(self.x_spec),
+            spec(self.c_spec),
+        )
+
+
+def _build_plan(scene, grid, table, rules, solve_options, dtype, scene_params) -> _Plan:
+    """Validate everything that can be validated before tracing, with errors naming the argument."""
+    scene_fn = None
+    if callable(scene) and not isinstance(scene, str):
+        kind, scene_fn = "callable", scene
+        scene_name = getattr(scene, "__name__", "callable")
+    elif isinstance(scene, str) and scene in _SPECS:
+        kind = scene_name = scene
+    else:
+        raise ValueError(
+            f"scene must be one of {', '.join(SCENES)} or a callable returning a Scene or "
+            f"(C, v_minus); got {scene!r}"
+        )
+    if grid is not None and table is not None:
+        raise ValueError(
+            "give either grid (a Cartesian product) or table (explicit rows), not both"
+        )
+    rule_names = _rule_names(rules)
+    solve_options = dict(solve_options or {})
+    for k in solve_options:
+        if k not in _SOLVE_OPTIONS:
+            raise ValueError(
+                f"solve_options: unknown option {k!r}; expected one of {', '.join(_SOLVE_OPTIONS)}"
+                + (" (throw is always False in a sweep)" if k == "throw" else "")
+            )
+    dtype = np.dtype(jnp.result_type(float) if dtype is None else dtype)
+    if not np.issubdtype(dtype, np.floating):
+        raise ValueError(f"dtype must be a floating dtype, got {dtype}")
+    if dtype == np.float64 and not jax.config.jax_enable_x64:
+        raise ValueError(
+            "dtype=float64 needs 64-bit JAX: jax.config.update('jax_enable_x64', True) at start-up"
+        )
+    spec = _SPECS.get(kind)
+    scene_params = dict(scene_params)
+    static: dict = {}
+    if spec is not None:
+        for k in spec.static:
+            if k in scene_params:
+                static[k] = bool(scene_params.pop(k))
+    if kind != "sphere" and "particle" in scene_params:
+        raise ValueError("particle= is an option of the sphere scene only")
+
+    swept = _swept_inputs(grid, table)
+    where = "grid" if grid is not None else "table"
+    consts_raw: dict[str, Any] = {}
+    for k, v in scene_params.items():
+        if k in swept:
+            raise ValueError(f"{k!r} is given both as a constant and in {where}")
+        consts_raw[k] = v
+    if spec is not None:
+        unknown = [k for k in list(swept) + list(consts_raw) if k not in spec.inputs]
+        if unknown:
+            raise ValueError(
+                f"{kind} scene: unknown input {unknown[0]!r}; its inputs are "
+                f"{', '.join(spec.inputs)}"
+                + (f" (and the option {', '.join(spec.static)})" if spec.static else "")
+            )
+    given = set(swept) | set(consts_raw)
+    mu = consts_raw.get("mu", 1.0)
+    static["frictionless"] = "mu" in consts_raw and (
+        mu is None or (np.ndim(mu) == 0 and float(mu) == 0.0)
+    )
+    if static["frictionless"]:
+        consts_raw["mu"] = 0.0
+    if kind == "rod":
+        nt, at = bool({"v_n", "v_t"} & given), bool({"angle_deg", "speed_m_s"} & given)
+        if nt and at:
+            raise ValueError(
+                "rod scene: give the contact velocity either as angle_deg/speed_m_s or as v_n/v_t, "
+                "not both"
+            )
+        if nt and "v_n" not in given:
+            raise ValueError("rod scene: v_t is given but v_n (the normal velocity) is not")
+        if not nt and "angle_deg" not in given:
+            raise ValueError(
+                "rod scene: the input 'angle_deg' is required (or give the contact velocity as "
+                "v_n, v_t): sweep it (grid/table) or pass it as a constant"
+            )
+        static["velocity"] = "nt" if nt else "angle"
+        consts_raw.update({k: 0.0 for k in ("v_t",) if nt and k not in given})
+        consts_raw.update({k: 1.0 for k in ("speed_m_s",) if not nt and k not in given})
+    if spec is not None:
+        for k, d in spec.defaults.items():
+            if k not in given and d is not None:
+                consts_raw.setdefault(k, d)
+    required = spec.required if spec is not None else ("mu", "coef")
+    missing = [k for k in required if k not in swept and k not in consts_raw]
+    if missing:
+        raise ValueError(
+            f"{scene_name} scene: the input {missing[0]!r} is required: sweep it (grid/table) or "
+            f"pass it as a constant ({missing[0]}=...)"
+        )
+
+    shapes: dict[str, tuple] = {k: arr.shape[1:] for k, arr in swept.items()}
+    consts: dict[str, np.ndarray] = {}
+    for k, v in consts_raw.items():
+        consts[k] = np.asarray(_as_numeric(v, f"{k}="), dtype)
+        shapes[k] = consts[k].shape
+    if spec is not None:  # a stable column order
+        order = {k: i for i, k in enumerate(spec.inputs)}
+        swept = (
+            dict(sorted(swept.items(), key=lambda kv: order[kv[0]])) if table is not None else swept
+        )
+        consts = dict(sorted(consts.items(), key=lambda kv: order[kv[0]]))
+    for k in ("mu", "coef"):
+        if shapes[k] != ():
+            raise ValueError(f"{k} must be a scalar per row, got per-row shape {shapes[k]}")
+    if kind in ("sphere", "rod"):
+        for k, s in shapes.items():
+            if s != ():
+                raise ValueError(f"{kind} scene: {k} must be a scalar per row, got shape {s}")
+    if kind == "rod":
+        _check_rod(swept, consts)
+    inputs = _Inputs(
+        grid=swept if grid is not None else None,
+        table=swept if table is not None else None,
+        consts=consts,
+        dtype=dtype,
+        shapes=shapes,
+    )
+
+    with_loss = kind in ("sphere", "rod")
+    if kind == "sphere":
+        static.setdefault("particle", False)
+        static["three_d"] = bool({"spin_x_rad_s", "spin_z_rad_s"} & given)
+        dim = 3
+    elif kind == "rod":
+        dim = 2
+    else:
+        if kind == "generic":
+            sc, sv = shapes["C"], shapes["v_minus"]
+            if len(sc) != 2 or sc[0] != sc[1] or sc[0] not in (2, 3):
+                raise ValueError(
+                    "generic scene: C must be (3, 3) or (2, 2) per row (a table column of shape "
+                    f"(N, 3, 3)), got per-row shape {sc}"
+                )
+            if sv != (sc[0],):
+                raise ValueError(
+                    f"generic scene: v_minus must have per-row shape ({sc[0]},) to match C, got {sv}"
+                )
+            dim = sc[0]
+        else:
+            dim, with_loss, friction = _probe_callable(scene_fn, inputs, dtype)
+            static["frictionless"] = static["frictionless"] or not friction
+        static["partition"] = bool(
+            dim == 3 and not static["frictionless"] and solve_options.get("path", "auto") == "auto"
+        )
+    available = _output_names(
+        "sphere" if kind == "sphere" else "other", _components(dim), with_loss
+    )
+    return _Plan(
+        kind=kind,
+        scene_name=scene_name,
+        scene_fn=scene_fn,
+        rules=rule_names,
+        solve_options=solve_options,
+        dtype=dtype,
+        static=static,
+        inputs=inputs,
+        available=available,
+    )
+
+
+def _swept_inputs(grid, table) -> dict[str, np.ndarray]:
+    swept: dict[str, np.ndarray] = {}
+    if grid is not None:
+        if not isinstance(grid, Mapping):
+            raise ValueError(
+                f"grid must be a mapping of input names to value lists; got {type(grid).__name__}"
+            )
+        for k, v in grid.items():
+            arr = _as_numeric(v, f"grid[{k!r}]")
+            arr = arr.reshape(1) if arr.ndim == 0 else arr
+            if arr.shape[0] == 0:
+                raise ValueError(f"grid[{k!r}] is empty: give at least one value")
+            swept[str(k)] = arr
+    elif table is not None:
+        n = None
+        for k, v in _table_items(table).items():
+            arr = _as_numeric(v, f"table[{k!r}]")
+            if arr.ndim == 0:
+                raise ValueError(
+                    f"table[{k!r}] is a scalar; a table holds one value per row (pass constants "
+                    "as keyword arguments)"
+                )
+            if n is not None and arr.shape[0] != n:
+                raise ValueError(
+                    f"table columns have different lengths: table[{k!r}] has {arr.shape[0]} "
+                    f"rows, the first column {n}"
+                )
+            n = arr.shape[0]
+            swept[str(k)] = arr
+        if n == 0:
+            raise ValueError("table has no rows")
+    return swept
+
+
+def _chunking(plan: _Plan, placement, kept, budget, chunk_size, out_bytes_row, in_bytes_row):
+    """Rows per chunk from the memory budget (or `chunk_size`), a multiple of the device count."""
+    n_total = plan.inputs.n * len(plan.rules)
+    io_bytes = 2 * in_bytes_row + 3 * sum(out_bytes_row.values())  # host and device copies
+    kept_bytes = n_total * sum(out_bytes_row[k] for k in kept)
+    row_bytes = io_bytes + _TEMP_BYTES_CF
+    chunk_budget = budget - kept_bytes
+    ndev = placement.n
+    min_chunk = _MIN_ROWS_PER_DEVICE * ndev
+    if chunk_size is not None:
+        if int(chunk_size) < 1:
+            raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
+        return -(-int(chunk_size) // ndev) * ndev, io_bytes, row_bytes, kept_bytes, chunk_budget
+    if chunk_budget < min_chunk * row_bytes:
+        raise ValueError(
+            f"memory_budget_bytes={budget} is too small: keeping {len(kept)} output columns of "
+            f"{n_total} rows in memory needs about {kept_bytes / 1e9:.3g} GB, and a chunk needs "
+            f"{min_chunk * row_bytes / 1e6:.3g} MB more; stream the table to a file (out=...), "
+            "keep fewer columns (columns=[...] or columns='observables'), or raise the budget"
+        )
+    max_per = max(chunk_budget // row_bytes // ndev, _MIN_ROWS_PER_DEVICE)
+    # A power of two per device, so that sweeps of similar sizes share one compiled program.
+    per = _next_pow2(max(-(-plan.inputs.n // ndev), _MIN_ROWS_PER_DEVICE))
+    return int(min(per, max_per)) * ndev, io_bytes, row_bytes, kept_bytes, chunk_budget
+
+
+def sweep(
+    scene: str | Callable = "sphere",
+    *,
+    grid: Mapping | None = None,
+    table: Any = None,
+    rules: str | Sequence[str] = ("ivanov",),
+    columns: str | Sequence[str] = "all",
+    out: str | os.PathLike | None = None,
+    keep: str | Sequence[str] | None = None,
+    memory_budget_bytes: int | None = None,
+    chunk_size: int | None = None,
+    devices: int | Sequence | None = None,
+    progress: bool | None = None,
+    dtype=None,
+    solve_options: Mapping | None = None,
+    **scene_params,
+) -> SweepResult:
+    """Evaluate a scene over a grid or a table of inputs, for one or several rules.
+
+    **Arguments:**
+
+    - `scene`: `"sphere"` (a sphere on a fixed plane: [`jaximpact.sphere_rebound`][]), `"rod"` (the
+        end of a rod on a plane, [`jaximpact.rod_on_plane`][]), `"generic"` (`C` and `v_minus`
+        given directly, per row or as constants), or a callable that maps a row's inputs (keyword
+        arguments; all but `mu` and `coef`) to a [`jaximpact.Scene`][] or a pair `(C, v_minus)`; it
+        must be traceable (it runs under `jax.vmap`).
+    - `grid`: a mapping of input names to 1-D value lists: the Cartesian product is swept, C order
+        (the last axis varies fastest).
+    - `table`: a mapping of input names to equal-length arrays (or a pandas DataFrame): one row each.
+        (Vector inputs such as `C`, `(N, 3, 3)`, carry their per-row shape.) Give `grid` or `table`;
+        with neither, the constants make one row.
+    - `rules`: a rule name, a sequence of names, or `"all"` (newton, poisson, stronge, ivanov). Each
+        rule sweeps every input row; `coef` is that rule's coefficient (rows outside the rule's
+        range get the status `coefficient_out_of_range`).
+    - `columns`: the output columns to keep: `"all"` (default), `"observables"` (the sphere
+        observables, or the coefficients and loss, with `regime`, `energy_gain`, `status`), or a
+        list of names. Input columns, `rule` and `status` are always there.
+    - `out`: a `.csv` or `.parquet` path to stream the table to, chunk by chunk (only process 0
+        writes in a multi-process run). Then only the columns named in `keep` stay in memory
+        (default none), so the result's size is not bounded by memory.
+    - `keep`: with `out`, the columns also kept in memory (`"all"`, `"observables"` or a list).
+    - `memory_budget_bytes`: the memory the sweep may use: the kept result plus the working memory
+        of one chunk (inputs, outputs and XLA temporaries, on host and devices). The chunk size
+        follows from it. Default: a quarter of the physical memory (at most 16 GiB). A kept result
+        that alone exceeds the budget is a `ValueError` (stream it with `out=`, or keep fewer
+        columns).
+    - `chunk_size`: rows per chunk, overriding the budget (rounded up to a multiple of the devices).
+        The chunk size does not change any result.
+    - `devices`: None (every device: all local ones, or every process's in a multi-process run),
+        an int `N` (the first `N` local devices), or a list of devices.
+    - `progress`: a progress bar over chunks (tqdm): None shows it for a multi-chunk sweep on a
+        terminal, True always, False never.
+    - `dtype`: the floating dtype (default JAX's default float: float64 under `jax_enable_x64`).
+    - `solve_options`: passed to [`jaximpact.solve`][] (`rtol`, `atol`, `solver`, `max_steps`,
+        `stick_tol`, `path`, `adjoint`); `throw` is always False.
+    - `scene_params`: constant inputs (the same for every row), e.g. `mu=0.12, radius=0.0025`, and
+        static scene options (`particle=True` for the sphere). Inputs of the scenes:
+
+        - sphere: `angle_deg` (required), `speed_m_s` (1), `spin_rad_s` (0, spin about `+y`: the
+          planar case), `spin_x_rad_s`, `spin_z_rad_s` (absent; giving either makes the scene 3-D,
+          still closed form), `mu`, `coef` (required), `radius` (1), `mass` (1), `inertia`
+          (default a solid sphere).
+        - rod: the contact velocity as `angle_deg` (from the normal) and `speed_m_s` (1), or as
+          `v_n` and `v_t` (0); `phi` (pi/4 rad), `half_length` (1), `mass` (1), `inertia` (default
+          `m L^2 / 3`), `omega` (0), `mu`, `coef`.
+        - generic: `C`, `v_minus`, `mu`, `coef`.
+
+        A constant `mu` of 0 (or None) makes the sweep statically frictionless.
+
+    **Returns:**
+
+    A [`jaximpact.SweepResult`][]: per row the inputs, the rule, every field of the solution (vector
+    fields by component: `impulse_t1`, ...; coefficients as `coef_newton`, ...), the sphere
+    observables (sphere) or `loss_coefficient` (scenes with bodies), `regime`, `energy_gain` and
+    `status`.
+    """
+    t_start = time.perf_counter()
+    plan = _build_plan(scene, grid, table, rules, solve_options, dtype, scene_params)
+    cols = _select_columns(columns, plan.available, "columns")
+    if out is not None:
+        kept = [] if keep is None else _select_columns(keep, cols, "keep")
+    elif keep is not None:
+        raise ValueError("keep= is for a sweep streamed to a file (out=); use columns= instead")
+    else:
+        kept = cols
+    budget = _default_budget() if memory_budget_bytes is None else int(memory_budget_bytes)
+    if budget <= 0:
+        raise ValueError(f"memory_budget_bytes must be positive, got {memory_budget_bytes}")
+    placement = _Placement(devices)
+    sink = None
+    if out is not None:
+        sink = _FileSink(out, {**_CATEGORIES, "rule": plan.rules})
+        if jax.process_index() != 0:
+            sink = None  # only process 0 writes
+
+    # The outputs' shapes, abstractly (no compilation).
+    x_abs = {k: jax.ShapeDtypeStruct((8,) + s, d) for k, (s, d) in plan.x_spec.items()}
+    c_abs = {k: jax.ShapeDtypeStruct(s, d) for k, (s, d) in plan.c_spec.items()}
+    out_spec = jax.eval_shape(jax.vmap(plan.row(plan.rules[0]), in_axes=(0, None)), x_abs, c_abs)
+    out_bytes_row = {
+        k: int(np.dtype(v.dtype).itemsize * np.prod(v.shape[1:], dtype=np.int64))
+        for k, v in out_spec.items()
+    }
+    in_bytes_row = sum(
+        int(np.prod(s, dtype=np.int64)) * plan.dtype.itemsize for s, _ in plan.x_spec.values()
+    )
+    chunk, io_bytes, row_bytes, kept_bytes, chunk_budget = _chunking(
+        plan, placement, kept, budget, chunk_size, out_bytes_row, in_bytes_row
+    )
+    ndev = placement.n
+    min_chunk = _MIN_ROWS_PER_DEVICE * ndev
+
+    def compiled(rn, mode, rows):
+        k = _Kernel(plan.row(rn, mode), plan.kernel_key(rn, mode), placement, rows)
+        return k.compile(plan.x_spec, plan.c_spec)
+
+    first = compiled(plan.rules[0], "cf", chunk)
+    t_compile = first.compile_s
+    measured = None if first.memory is None else chunk * io_bytes + first.memory
+    if chunk_size is None and measured is not None and measured > chunk_budget > 0:
+        # The estimate was too small for this program: shrink to what the budget allows.
+        smaller = max(int(chunk * chunk_budget / measured) // ndev * ndev, min_chunk)
+        if smaller < chunk:
+            chunk = smaller
+            first = compiled(plan.rules[0], "cf", chunk)
+            t_compile += first.compile_s
+    kernels = {plan.rules[0]: first}
+    for rn in plan.rules[1:]:
+        kernels[rn] = compiled(rn, "cf", chunk)
+        t_compile += kernels[rn].compile_s
+    ode_chunk = 0
+    if plan.partition:
+        ode_per = chunk_budget // (io_bytes + _TEMP_BYTES_ODE) // ndev
+        ode_chunk = int(max(min(ode_per, _MAX_ODE_CHUNK // ndev, chunk // ndev), 1)) * ndev
+
+    run = _execute(
+        plan, placement, kernels, chunk, ode_chunk, compiled, cols, kept, out_spec, sink, progress
+    )
+    n_total = plan.inputs.n * len(plan.rules)
+    info = {
+        "rows": n_total,
+        "chunk_size": chunk,
+        "n_chunks": run["n_chunks"],
+        "n_devices": ndev,
+        "n_processes": jax.process_count(),
+        "memory_budget_bytes": budget,
+        "bytes_per_row": row_bytes,
+        "measured_chunk_bytes": measured,
+        "kept_bytes": kept_bytes,
+        "compile_s": t_compile + run["compile_s"],
+        "run_s": run["run_s"],
+        "total_s": time.perf_counter() - t_start,
+        "rows_per_s": n_total / run["run_s"] if run["run_s"] > 0 else float("inf"),
+        "n_ode_rows": run["n_ode"],
+        "ode_chunk_size": ode_chunk,
+        "dtype": str(plan.dtype),
+        "out": None if out is None else str(out),
+    }
+    return SweepResult(
+        scene=plan.scene_name,
+        rules=plan.rules,
+        inputs_obj=plan.inputs,
+        input_columns=_input_columns(plan.inputs),
+        outputs=kept,
+        data=run["data"],
+        info=info,
+        swept=plan.inputs.swept,
+    )
+
+
+def _execute(
+    plan, placement, kernels, chunk, ode_chunk, compiled, cols, kept, out_spec, sink, progress
+):
+    """The chunk loop: one chunk is computed while the previous one is copied out (async dispatch)."""
+    inputs = plan.inputs
+    n_in = inputs.n
+    n_total = n_in * len(plan.rules)
+    data = {k: np.empty((n_total,) + out_spec[k].shape[1:], out_spec[k].dtype) for k in kept}
+    c_dev = placement.put_replicated(inputs.consts)
+    n_blocks = -(-n_in // chunk)
+    jobs = [(ri, b) for ri in range(len(plan.rules)) for b in range(n_blocks)]
+    bar_cls = _want_progress(progress, len(jobs))
+    bar = bar_cls(total=len(jobs), desc="sweep", unit="chunk") if bar_cls is not None else None
+    input_cols = _input_columns(inputs)
+    ode_kernels: dict = {}
+    counters = {"n_ode": 0, "compile_s": 0.0}
+
+    def launch(job):
+        ri, b = job
+        start = b * chunk
+        n = min(start + chunk, n_in) - start
+        x = inputs.take(start, start + n)
+        kern = kernels[plan.rules[ri]]
+        return ri, start, n, x, kern(placement.put_batch(_pad(x, chunk, n)), c_dev)
+
+    def ode_rows(rn, x, res):
+        idx = np.nonzero(res.pop("_needs_ode"))[0]
+        if not idx.size:
+            return res
+        kern = ode_kernels.get(rn)
+        if kern is None:
+            kern = ode_kernels[rn] = compiled(rn, "ode", ode_chunk)
+            counters["compile_s"] += kern.compile_s
+        counters["n_ode"] += int(idx.size)
+        res = {k: np.array(v) for k, v in res.items()}  # writable copies
+        for j in range(0, idx.size, ode_chunk):
+            sub = idx[j : j + ode_chunk]
+            xs = {k: v[sub] for k, v in x.items()}
+            r2 = placement.fetch(kern(placement.put_batch(_pad(xs, ode_chunk, sub.size)), c_dev))
+            for k in res:
+                res[k][sub] = r2[k][: sub.size]
+        return res
+
+    t0 = time.perf_counter()
+    try:
+        pending = launch(jobs[0]) if jobs else None
+        for i in range(len(jobs)):
+            ri, start, n, x, fut = pending
+            pending = launch(jobs[i + 1]) if i + 1 < len(jobs) else None
+            res = {k: v[:n] for k, v in placement.fetch(fut).items()}
+            del fut
+            if plan.partition:
+                res = ode_rows(plan.rules[ri], x, res)
+            off = ri * n_in + start
+            for k in kept:
+                data[k][off : off + n] = res[k]
+            if sink is not None:
+                block = {}
+                for cname, name, comp in input_cols:
+                    v = (
+                        x[name]
+                        if name in x
+                        else np.broadcast_to(inputs.consts[name], (n,) + inputs.consts[name].shape)
+                    )
+                    block[cname] = v if comp is None else v.reshape(n, -1)[:, comp]
+                block["rule"] = np.full(n, ri, np.int8)
+                block.update({k: res[k] for k in cols})
+                sink.write(block)
+            del res
+            if bar is not None:
+                bar.update(1)
+    finally:
+        if bar is not None:
+            bar.close()
+        if sink is not None:
+            sink.close()
+    return {
+        "data": data,
+        "n_chunks": len(jobs),
+        "n_ode": counters["n_ode"],
+        "compile_s": counters["compile_s"],
+        "run_s": time.perf_counter() - t0 - counters["compile_s"],
+    }
+
+
+def _pad(x: dict, chunk: int, n: int) -> dict:
+    """Pad a block of `n` rows to `chunk` rows by repeating its first row (dropped afterwards)."""
+    if n == chunk:
+        return x
+    out = {}
+    for k, v in x.items():
+        pad = np.broadcast_to(v[:1], (chunk - n,) + v.shape[1:])
+        out[k] = np.concatenate([v, pad])
+    return out
+
+
+def _input_columns(inputs: _Inputs):
+    """(column name, input name, flat component or None) of every input, in a stable order."""
+    names = list(inputs.swept) + [k for k in inputs.consts if k not in inputs.swept]
+    cols = []
+    for name in names:
+        shape = inputs.shapes[name]
+        if shape == ():
+            cols.append((name, name, None))
+        else:
+            for flat, idx in enumerate(np.ndindex(*shape)):
+                cols.append((f"{name}_{''.join(str(i) for i in idx)}", name, flat))
+    return cols
+
+
+def _check_rod(swept, consts):
+    def values(k):
+        if k in swept:
+            return np.asarray(swept[k], np.float64)
+        if k in consts:
+            return np.asarray(consts[k], np.float64)
+        return None
+
+    phi = values("phi")
+    if phi is not None and not np.all((phi > 0) & (phi < math.pi)):
+        raise ValueError(
+            "rod scene: phi (radians) must lie in (0, pi) so that the rod rises from the plane"
+        )
+    for k in ("half_length", "inertia"):
+        v = values(k)
+        if v is not None and not np.all(np.isfinite(v) & (v > 0)):
+            raise ValueError(f"rod scene: {k} must be positive and finite")
+
+
+def _probe_callable(scene_fn, inputs: _Inputs, dtype):
+    """Trace the user's scene once (abstractly): its dimension, and whether it has bodies/friction."""
+    row = {}
+    for k, s in inputs.shapes.items():
+        if k in ("mu", "coef"):
+            continue
+        row[k] = jax.ShapeDtypeStruct(s, dtype)
+    box = {}
+
+    def f(r):
+        made = scene_fn(**r)
+        if hasattr(made, "C") and hasattr(made, "v_minus"):
+            box["scene"] = True
+            box["friction"] = bool(getattr(made, "friction", True))
+            return made.C, made.v_minus
+        try:
+            C, v = made
+        except (TypeError, ValueError):
+            raise ValueError(
+                "scene callable must return a jaximpact.Scene or a pair (C, v_minus); got "
+                f"{type(made).__name__}"
+            ) from None
+        box["scene"] = False
+        box["friction"] = True
+        return jnp.asarray(C), jnp.asarray(v)
+
+    C, v = jax.eval_shape(f, row)
+    if len(C.shape) != 2 or C.shape[0] != C.shape[1] or C.shape[0] not in (2, 3):
+        raise ValueError(f"scene callable: C must be (3, 3) or (2, 2), got {C.shape}")
+    if v.shape != (C.shape[0],):
+        raise ValueError(f"scene callable: v_minus must be ({C.shape[0]},), got {v.shape}")
+    return C.shape[0], box["scene"], box["friction"]

@@ -1,0 +1,192 @@
+"""The impulse path sampled along the normal impulse, for plots, hodographs and property tests.
+
+`solve` returns where the milestones are; `impulse_path` returns the whole path `I(p)`, `V(p)`,
+`Z(p)`, `E(p) = T(p) - T-` and `W(p)` on a grid of `p = I_n`, extended past the end of the collision if
+asked (the paper's figures and theorems live on the extended path: Theorem 1's `Z` and its root `I0`).
+
+On closed-form paths every sample is exact. On an integrated slip phase the samples come from the
+dense interpolant of the same regularised solve (`_slip_ode`), inverted from `s` to `p` by bisection
+(`p(s)` is increasing), and are as accurate as the solve.
+"""
+
+import diffrax as dfx
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+from jaxtyping import Array, ArrayLike, Float
+
+from ._closed_form import (
+    Point,
+    after_stick_direction,
+    at,
+    blocks,
+    initial_slip,
+    make_phase,
+    safe_div,
+    safe_norm,
+)
+from ._restitution import AbstractRule
+from ._slip_ode import OdeOptions, _close_sliver, _stick, _vector_field
+from ._solution import Solution
+from ._solve import default_solver, default_tolerances, solve, stick_threshold
+
+
+class ImpulsePath(eqx.Module):
+    """Samples of the impulse path on a grid of the normal impulse `p`.
+
+    **Fields:** `p` (the grid), `impulse` (`I(p)`, contact frame), `velocity` (`V(p) = V- + C I(p)`),
+    `Z` (`V_n - mu |V_tau|`, Theorem 1), `energy_change` (`T(p) - T-`, Kelvin's formula (2.5) at
+    `I(p)`), `normal_work` (`W(p)`, the integral of `V_n dI_n`), and `solution` (the
+    [`jaximpact.Solution`][] of the same contact, for the milestones).
+    """
+
+    p: Float[Array, " num"]
+    impulse: Float[Array, "num dim"]
+    velocity: Float[Array, "num dim"]
+    Z: Float[Array, " num"]
+    energy_change: Float[Array, " num"]
+    normal_work: Float[Array, " num"]
+    solution: Solution
+
+
+def _linear_samples(ph, x):
+    return jax.vmap(lambda xx: at(ph, xx))(x)
+
+
+def impulse_path(
+    C: Float[ArrayLike, "dim dim"],
+    v_minus: Float[ArrayLike, " dim"],
+    *,
+    mu: Float[ArrayLike, ""] | float,
+    rule: AbstractRule,
+    num: int = 201,
+    p_max: float | None = None,
+    **solve_options,
+) -> ImpulsePath:
+    """Sample the impulse path of one contact (not vmappable over `num`; jit with `num` static).
+
+    **Arguments:**
+
+    - `C`, `v_minus`, `mu`, `rule`: as for [`jaximpact.solve`][].
+    - `num`: the number of samples.
+    - `p_max`: the largest `p` sampled; default `max(I2, I0)` (the end of the collision, or the
+      energy minimum if that comes later), so that the path shows both.
+    - `solve_options`: passed to `solve` (`rtol`, `atol`, `solver`, `max_steps`, `path`, ...).
+
+    **Returns:** an [`jaximpact.ImpulsePath`][].
+    """
+    C = jnp.asarray(C)
+    dtype = jnp.result_type(C, jnp.asarray(v_minus), jnp.asarray(mu))
+    C = C.astype(dtype)
+    v = jnp.asarray(v_minus, dtype)
+    mu = jnp.asarray(mu, dtype)
+    sol = solve(C, v, mu=mu, rule=rule, **solve_options)
+    top = jnp.maximum(sol.p_end, sol.p_min_energy) if p_max is None else jnp.asarray(p_max, dtype)
+    p = jnp.linspace(0.0, 1.0, num, dtype=dtype) * top
+
+    bl = blocks(C)
+    d2, _ = after_stick_direction(bl, mu)
+    speed, theta, d1 = initial_slip(v, mu)
+    inf = jnp.asarray(jnp.inf, dtype)
+    start = Point(jnp.zeros(C.shape[0], dtype), jnp.zeros((), dtype), jnp.zeros((), dtype))
+
+    if bool(sol.used_ode) and C.shape[0] == 3:
+        tols = default_tolerances(dtype)
+        rtol = solve_options.get("rtol") or tols["rtol"]
+        atol = solve_options.get("atol") or tols["atol"]
+        opts = OdeOptions(
+            solver=solve_options.get("solver") or default_solver(dtype),
+            rtol=rtol,
+            atol=atol,
+            max_steps=solve_options.get("max_steps", 4096),
+            stick_tol=stick_threshold(rtol, atol, solve_options.get("stick_tol")),
+            adjoint=dfx.RecursiveCheckpointAdjoint(),
+        )
+        samples, stick_pt = _ode_samples(C, v, mu, p, top, opts)
+        ph2 = make_phase(C, v, stick_pt, d2, inf)
+        tail = _linear_samples(ph2, jnp.maximum(p - stick_pt.p, 0.0))
+        in_slip = p <= stick_pt.p
+        pts = jax.tree_util.tree_map(
+            lambda a, b: jnp.where(in_slip.reshape((-1,) + (1,) * (a.ndim - 1)), a, b),
+            samples,
+            tail,
+        )
+    else:
+        rate = jnp.dot((C @ d1)[:-1], theta)
+        decel = (speed > 0) & (rate < 0)
+        L1 = jnp.where(decel, safe_div(speed, -rate, decel), jnp.where(speed > 0, inf, 0.0))
+        ph1 = make_phase(C, v, start, d1, L1)
+        P1 = at(ph1, jnp.where(jnp.isfinite(L1), L1, 0.0))
+        ph2 = make_phase(C, v, P1, d2, inf)
+        a = _linear_samples(ph1, p)
+        b = _linear_samples(ph2, jnp.maximum(p - P1.p, 0.0))
+        first = p <= L1
+        pts = jax.tree_util.tree_map(
+            lambda x, y: jnp.where(first.reshape((-1,) + (1,) * (x.ndim - 1)), x, y), a, b
+        )
+
+    I = pts.I
+    V = v + I @ C.T
+    Z = V[:, -1] - mu * jax.vmap(safe_norm)(V[:, :-1])
+    dT = I @ v + 0.5 * jnp.einsum("ki,ij,kj->k", I, C, I)
+    return ImpulsePath(p, I, V, Z, dT, pts.W, sol)
+
+
+def _ode_samples(C, v, mu, p, top, opts: OdeOptions):
+    """Dense solve of the slip phase from the start to stick (or to `p = top`), sampled at `p`."""
+    import optimistix as optx
+
+    dtype = C.dtype
+    vscale = safe_norm(v)
+    cscale = jnp.trace(C) / 3.0
+    Cn, vn = C / cscale, v / vscale
+    iscale, wscale = vscale / cscale, vscale * vscale / cscale
+    y0 = jnp.concatenate([jnp.zeros(5, dtype), vn])
+    ptop = top / iscale
+
+    def reach(t, y, args, **kw):
+        return (y[2] - ptop * (1 + 1e-6)).astype(jnp.result_type(float))
+
+    args = dict(C=Cn, v=vn, mu=mu, delta=jnp.asarray(opts.stick_tol, dtype))
+    sol = dfx.diffeqsolve(
+        dfx.ODETerm(_vector_field),
+        opts.solver,
+        t0=0.0,
+        t1=1e12,
+        dt0=None,
+        y0=y0,
+        args=args,
+        saveat=dfx.SaveAt(dense=True, t1=True),
+        stepsize_controller=dfx.PIDController(rtol=opts.rtol, atol=opts.atol),
+        event=dfx.Event((reach, _stick), root_finder=optx.Newton(1e-10, 1e-10), direction=True),
+        max_steps=opts.max_steps,
+        throw=False,
+    )
+    s_end = sol.ts[-1]  # pyright: ignore
+    y_end = sol.ys[-1]  # pyright: ignore
+    stuck = sol.event_mask[1] & ~sol.event_mask[0]  # pyright: ignore
+    y_stick = jnp.where(stuck, _close_sliver(y_end, Cn, vn, mu), y_end)
+    p_target = p / iscale
+
+    def s_of(pt):
+        def body(_, lohi):
+            lo, hi = lohi
+            mid = 0.5 * (lo + hi)
+            below = sol.evaluate(mid)[2] < pt
+            return jnp.where(below, mid, lo), jnp.where(below, hi, mid)
+
+        lo, hi = jax.lax.fori_loop(0, 80, body, (jnp.zeros((), dtype), s_end))
+        return 0.5 * (lo + hi)
+
+    s = jax.vmap(s_of)(jnp.minimum(p_target, y_end[2]))
+    ys = jax.vmap(sol.evaluate)(s)
+    pts = Point(ys[:, :3] * iscale, ys[:, 3] * wscale, ys[:, 4] * wscale)
+    # exact p on the grid (bisection leaves ~1e-16 relative)
+    pts = pts._replace(I=pts.I.at[:, 2].set(jnp.minimum(p, y_end[2] * iscale)))
+    stick_pt = Point(y_stick[:3] * iscale, y_stick[3] * wscale, y_stick[4] * wscale)
+    stick_pt = jax.tree_util.tree_map(
+        lambda a, b: jnp.where(stuck, a, b),
+        stick_pt,
+        Point(stick_pt.I.at[2].set(jnp.inf), stick_pt.W, stick_pt.E),
+    )
+    return pts, stick_pt
