@@ -151,6 +151,7 @@ def solve(
     max_steps: int = 4096,
     stick_tol: float | None = None,
     path: PathChoice = "auto",
+    stiff_solver: dfx.AbstractAdaptiveSolver | None = dfx.Kvaerno5(),
     adjoint: dfx.AbstractAdjoint | None = None,
     throw: bool = True,
 ) -> Solution:
@@ -181,6 +182,8 @@ def solve(
     - `max_steps`: the step limit of each slip-phase solve.
     - `stick_tol`: the slip speed, relative to `|V-|`, below which the slip phase is closed
         analytically (default `10 rtol`, never below `100 atol`: see `stick_threshold`).
+    - `stiff_solver`: the implicit solver used instead of `solver` when `C` is ill-conditioned
+        (`cond(C) > 1e5`: the slip phase is then stiff); `None` never switches.
     - `path`: `"auto"` (cheapest exact path), `"closed_form"` (treat the slip direction as fixed: exact
         only where it cannot turn), or `"ode"` (integrate every slip phase, planar ones included: for
         checking the closed forms and timing them against the integrator).
@@ -230,6 +233,11 @@ def solve(
         stick_tol=stick_threshold(rtol_, atol_, stick_tol),
         adjoint=dfx.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
     )
+    opts_stiff = (
+        None
+        if stiff_solver is None
+        else eqx.tree_at(lambda o: o.solver, opts, stiff_solver, is_leaf=lambda x: x is None)
+    )
 
     concrete = all(_is_concrete(x) for x in (C, v, k) + (() if muv is None else (muv,)))
     if throw and concrete:
@@ -254,7 +262,7 @@ def solve(
     kw = jnp.where(bad, 0.5, k)
     rw = eqx.tree_at(lambda r: r.coefficient, rule, kw)
 
-    path_, steps, failed, used_ode = _solve_path(Cw, vw, muw, rw, opts, path)
+    path_, steps, failed, used_ode = _solve_path(Cw, vw, muw, rw, opts, path, opts_stiff)
     sol = _assemble(Cw, vw, muw, path_, steps, used_ode)
 
     status = jnp.where(
@@ -285,7 +293,10 @@ def solve(
     return eqx.tree_at(lambda s: s.status._value, sol, status)  # pyright: ignore
 
 
-def _solve_path(C, v, mu, rule, opts, choice):
+STIFF_CONDITION = 1e5
+
+
+def _solve_path(C, v, mu, rule, opts, choice, opts_stiff=None):
     dim = C.shape[0]
     zero = jnp.zeros((), jnp.int32)
     if mu is None:
@@ -306,7 +317,24 @@ def _solve_path(C, v, mu, rule, opts, choice):
         turning = turn_rate(C, v, mu) > 64 * eps * jnp.trace(C) * vscale
         use = can_integrate & turning
     cf = closed_form_path(C, v, mu, rule)
-    op, steps, failed = ode_path(C3, v3, mu, rule, opts, active=use)
+    # An ill-conditioned C makes the slip phase stiff (time scales 1 / eig(C)): explicit solvers then
+    # need ~cond(C) steps. Above STIFF_CONDITION the implicit `stiff_solver` takes over. With concrete
+    # data only the branch needed is built; traced (jit, vmap) both are, each zero-length on the rows
+    # that do not need it.
+    eig = jnp.linalg.eigvalsh(jax.lax.stop_gradient(C))
+    stiff = eig[-1] > STIFF_CONDITION * eig[0]
+    if opts_stiff is None:
+        stiff = jnp.zeros((), bool)
+    if _is_concrete(stiff):
+        s = bool(stiff)
+        o = opts_stiff if s else opts
+        op, steps, failed = ode_path(C3, v3, mu, rule, o, active=use)  # pyright: ignore
+    else:
+        op1, steps1, failed1 = ode_path(C3, v3, mu, rule, opts, active=use & ~stiff)
+        op2, steps2, failed2 = ode_path(C3, v3, mu, rule, opts_stiff, active=use & stiff)  # pyright: ignore
+        op = jax.tree_util.tree_map(lambda a, b: jnp.where(stiff, b, a), op1, op2)
+        steps = jnp.where(stiff, steps2, steps1)
+        failed = jnp.where(stiff, failed2, failed1)
     if dim == 2:
         op = _project_planar(op)
     pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(use, x, y), a, b)  # noqa: E731

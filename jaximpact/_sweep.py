@@ -65,8 +65,7 @@ _MIN_ROWS_PER_DEVICE = 8
 # Estimated working memory per row beyond inputs and outputs (XLA temporaries), generous; the compiled
 # program's own memory analysis is checked against the budget after compilation.
 _TEMP_BYTES_CF = 4096
-_TEMP_BYTES_ODE = 65536
-_MAX_ODE_CHUNK = 1024
+_ODE_ROWS_PER_DEVICE = 128
 
 
 # --------------------------------------------------------------------------------------------------
@@ -402,21 +401,21 @@ class _Inputs:
         self.swept = tuple((grid or table or {}).keys())
 
     def take(self, start: int, stop: int) -> dict[str, np.ndarray]:
-        """Rows `[start, stop)` of the swept inputs, cast to the sweep's dtype."""
-        if self.grid is not None:
-            idx = np.unravel_index(np.arange(start, stop, dtype=np.int64), self.grid_shape)
-            return {k: np.asarray(v[i], self.dtype) for (k, v), i in zip(self.grid.items(), idx)}
-        if self.table is not None:
-            return {k: np.asarray(v[start:stop], self.dtype) for k, v in self.table.items()}
-        return {}
+        """Rows `[start, stop)` of every input (constants broadcast), in the sweep's dtype."""
+        return self.take_index(np.arange(start, stop, dtype=np.int64))
 
     def take_index(self, index: np.ndarray) -> dict[str, np.ndarray]:
+        out = {}
         if self.grid is not None:
             idx = np.unravel_index(index, self.grid_shape)
-            return {k: np.asarray(v[i], self.dtype) for (k, v), i in zip(self.grid.items(), idx)}
-        if self.table is not None:
-            return {k: np.asarray(v[index], self.dtype) for k, v in self.table.items()}
-        return {}
+            for (k, v), i in zip(self.grid.items(), idx):
+                out[k] = np.asarray(v[i], self.dtype)
+        elif self.table is not None:
+            for k, v in self.table.items():
+                out[k] = np.asarray(v[index], self.dtype)
+        for k, v in self.consts.items():
+            out[k] = np.broadcast_to(v, (len(index),) + v.shape)
+        return out
 
     def column(self, name: str) -> np.ndarray:
         """The full column of an input over all input rows (a broadcast view for a constant)."""
@@ -1033,11 +1032,13 @@ class _Plan:
 
     @property
     def x_spec(self) -> dict:
-        return {k: (self.inputs.shapes[k], self.dtype) for k in self.inputs.swept}
+        """Every input, swept or constant, is a batched column of the compiled program: its
+        signature then depends only on which inputs the scene has, not on which are swept."""
+        return {k: (s, self.dtype) for k, s in sorted(self.inputs.shapes.items())}
 
     @property
     def c_spec(self) -> dict:
-        return {k: (self.inputs.shapes[k], self.dtype) for k in self.inputs.consts}
+        return {}
 
     @property
     def partition(self) -> bool:
@@ -1432,10 +1433,11 @@ def sweep(
     for rn in plan.rules[1:]:
         kernels[rn] = compiled(rn, "cf", chunk)
         t_compile += kernels[rn].compile_s
-    ode_chunk = 0
-    if plan.partition:
-        ode_per = chunk_budget // (io_bytes + _TEMP_BYTES_ODE) // ndev
-        ode_chunk = int(max(min(ode_per, _MAX_ODE_CHUNK // ndev, chunk // ndev), 1)) * ndev
+    # The rows that go through diffrax run in batches of a fixed size per device, whatever the chunk
+    # size, the budget or the device count: an adaptive integration amplifies the last-bit
+    # differences that XLA's batch-shape-dependent code can make, so only a fixed shape gives
+    # bitwise-reproducible ODE rows.
+    ode_chunk = _ODE_ROWS_PER_DEVICE * ndev if plan.partition else 0
 
     run = _execute(
         plan, placement, kernels, chunk, ode_chunk, compiled, cols, kept, out_spec, sink, progress
@@ -1480,7 +1482,7 @@ def _execute(
     n_in = inputs.n
     n_total = n_in * len(plan.rules)
     data = {k: np.empty((n_total,) + out_spec[k].shape[1:], out_spec[k].dtype) for k in kept}
-    c_dev = placement.put_replicated(inputs.consts)
+    c_dev = placement.put_replicated({})
     n_blocks = -(-n_in // chunk)
     jobs = [(ri, b) for ri in range(len(plan.rules)) for b in range(n_blocks)]
     bar_cls = _want_progress(progress, len(jobs))
@@ -1531,11 +1533,7 @@ def _execute(
             if sink is not None:
                 block = {}
                 for cname, name, comp in input_cols:
-                    v = (
-                        x[name]
-                        if name in x
-                        else np.broadcast_to(inputs.consts[name], (n,) + inputs.consts[name].shape)
-                    )
+                    v = x[name]
                     block[cname] = v if comp is None else v.reshape(n, -1)[:, comp]
                 block["rule"] = np.full(n, ri, np.int8)
                 block.update({k: res[k] for k in cols})
