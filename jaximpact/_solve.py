@@ -22,6 +22,7 @@ from ._restitution import AbstractRule, _is_concrete
 from ._slip_ode import OdeOptions, ode_path
 from ._solution import Coefficients, Solution, Status
 
+_KVAERNO5 = dfx.Kvaerno5()
 PathChoice = Literal["auto", "closed_form", "ode"]
 
 
@@ -151,7 +152,7 @@ def solve(
     max_steps: int = 4096,
     stick_tol: float | None = None,
     path: PathChoice = "auto",
-    stiff_solver: dfx.AbstractAdaptiveSolver | None = dfx.Kvaerno5(),
+    stiff_solver: dfx.AbstractAdaptiveSolver | None = _KVAERNO5,
     adjoint: dfx.AbstractAdjoint | None = None,
     throw: bool = True,
 ) -> Solution:
