@@ -66,11 +66,20 @@ class Blocks(NamedTuple):
     schur: Scalar
 
 
+def solve_small(K: TanMat, c: TanVec) -> TanVec:
+    """`K^-1 c` for the 1x1 or 2x2 tangential block, by explicit formulas (a general LU solve costs
+    more to compile than the whole closed form)."""
+    if K.shape[0] == 1:
+        return c / K[0, 0]
+    det = K[0, 0] * K[1, 1] - K[0, 1] * K[1, 0]
+    return jnp.stack([K[1, 1] * c[0] - K[0, 1] * c[1], K[0, 0] * c[1] - K[1, 0] * c[0]]) / det
+
+
 def blocks(C: Mat) -> Blocks:
     K = C[:-1, :-1]
     c = C[:-1, -1]
     cnn = C[-1, -1]
-    kinv_c = jnp.linalg.solve(K, c)
+    kinv_c = solve_small(K, c)
     schur = cnn - jnp.dot(c, kinv_c)
     return Blocks(K, c, cnn, kinv_c, schur)
 
@@ -143,7 +152,7 @@ def resume_direction(bl: Blocks, mu: Scalar, possible: Bool[Array, ""]) -> TanVe
     c_safe = jnp.where(possible, bl.K[:, 0] * (mu + 1.0), bl.c)
     lam = _resume_lambda_2d(bl.K, c_safe, mu)
     M = lam * jnp.eye(2, dtype=bl.K.dtype) + mu * bl.K
-    x = jnp.linalg.solve(M, c_safe)
+    x = solve_small(M, c_safe)
     return x / safe_norm(x)
 
 

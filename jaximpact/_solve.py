@@ -86,7 +86,12 @@ def _invalid_codes(C, v, mu, k, rule: AbstractRule):
     m2 = Cs[0, 0] * Cs[1, 1] - Cs[0, 1] * Cs[1, 0]
     pd = (m1 > 0) & (m2 > 0)
     if C.shape[0] == 3:
-        pd = pd & (jnp.linalg.det(Cs) > 0)
+        det3 = (
+            Cs[0, 0] * (Cs[1, 1] * Cs[2, 2] - Cs[1, 2] * Cs[2, 1])
+            - Cs[0, 1] * (Cs[1, 0] * Cs[2, 2] - Cs[1, 2] * Cs[2, 0])
+            + Cs[0, 2] * (Cs[1, 0] * Cs[2, 1] - Cs[1, 1] * Cs[2, 0])
+        )
+        pd = pd & (det3 > 0)
     lo, hi = rule.bounds
     k_ok = (k >= lo) & (k <= hi)
     mu_ok = jnp.asarray(True) if mu is None else mu >= 0
@@ -243,11 +248,27 @@ def solve(
     concrete = all(_is_concrete(x) for x in (C, v, k) + (() if muv is None else (muv,)))
     if throw and concrete:
         _raise_eagerly(C, v, muv, k, rule)
+    # Which slip-phase solvers to build (static): with concrete data only the one needed.
+    if opts_stiff is None or C.shape[0] == 2 and path != "ode":
+        stiff_mode = "explicit"
+    elif _is_concrete(C):
+        eig = np.linalg.eigvalsh(0.5 * (np.asarray(C) + np.asarray(C).T))
+        stiff_mode = "stiff" if eig[-1] > STIFF_CONDITION * abs(eig[0]) else "explicit"
+    else:
+        stiff_mode = "both"
+    return _solve_impl(C, v, muv, rule, k, opts, opts_stiff, path, throw, stiff_mode)
 
+
+@eqx.filter_jit
+def _solve_impl(C, v, muv, rule, k, opts, opts_stiff, path, throw, stiff_mode):
+    dtype = C.dtype
     code = _invalid_codes(C, v, muv, k, rule)
     if throw:
-        for c, msg in _MESSAGES.items():
-            C = eqx.error_if(C, code == c, msg)
+        codes = sorted(_MESSAGES)
+        index = jnp.searchsorted(jnp.asarray(codes), code)
+        C = eqx.branched_error_if(
+            C, code != 0, jnp.clip(index, 0, len(codes) - 1), [_MESSAGES[c] for c in codes]
+        )
     invalid = code != 0
     no_impact = (~invalid) & (v[-1] >= 0)
     bad = invalid | no_impact
@@ -263,7 +284,9 @@ def solve(
     kw = jnp.where(bad, 0.5, k)
     rw = eqx.tree_at(lambda r: r.coefficient, rule, kw)
 
-    path_, steps, failed, used_ode = _solve_path(Cw, vw, muw, rw, opts, path, opts_stiff)
+    path_, steps, failed, used_ode = _solve_path(
+        Cw, vw, muw, rw, opts, path, opts_stiff, stiff_mode
+    )
     sol = _assemble(Cw, vw, muw, path_, steps, used_ode)
 
     status = jnp.where(
@@ -280,14 +303,15 @@ def solve(
         ),
     )
     if throw:
-        status = eqx.error_if(
+        status = eqx.branched_error_if(
             status,
-            failed == 1,
-            "jaximpact.solve: the slip-phase integration reached max_steps; raise max_steps or "
-            "loosen rtol/atol",
-        )
-        status = eqx.error_if(
-            status, failed == 2, "jaximpact.solve: the slip-phase integration failed"
+            failed > 0,
+            jnp.clip(failed - 1, 0, 1),
+            [
+                "jaximpact.solve: the slip-phase integration reached max_steps; raise max_steps or "
+                "loosen rtol/atol",
+                "jaximpact.solve: the slip-phase integration failed",
+            ],
         )
     sol = _mask(sol, C.astype(dtype), v, invalid, no_impact)
     status = jnp.asarray(status, jnp.asarray(Status.successful._value).dtype)  # pyright: ignore
@@ -297,7 +321,7 @@ def solve(
 STIFF_CONDITION = 1e5
 
 
-def _solve_path(C, v, mu, rule, opts, choice, opts_stiff=None):
+def _solve_path(C, v, mu, rule, opts, choice, opts_stiff, stiff_mode):
     dim = C.shape[0]
     zero = jnp.zeros((), jnp.int32)
     if mu is None:
@@ -322,17 +346,14 @@ def _solve_path(C, v, mu, rule, opts, choice, opts_stiff=None):
     # need ~cond(C) steps. Above STIFF_CONDITION the implicit `stiff_solver` takes over. With concrete
     # data only the branch needed is built; traced (jit, vmap) both are, each zero-length on the rows
     # that do not need it.
-    eig = jnp.linalg.eigvalsh(jax.lax.stop_gradient(C))
-    stiff = eig[-1] > STIFF_CONDITION * eig[0]
-    if opts_stiff is None:
-        stiff = jnp.zeros((), bool)
-    if _is_concrete(stiff):
-        s = bool(stiff)
-        o = opts_stiff if s else opts
-        op, steps, failed = ode_path(C3, v3, mu, rule, o, active=use)  # pyright: ignore
+    if stiff_mode != "both":
+        o = opts_stiff if stiff_mode == "stiff" else opts
+        op, steps, failed = ode_path(C3, v3, mu, rule, o, active=use)
     else:
+        eig = jnp.linalg.eigvalsh(jax.lax.stop_gradient(C))
+        stiff = eig[-1] > STIFF_CONDITION * jnp.abs(eig[0])
         op1, steps1, failed1 = ode_path(C3, v3, mu, rule, opts, active=use & ~stiff)
-        op2, steps2, failed2 = ode_path(C3, v3, mu, rule, opts_stiff, active=use & stiff)  # pyright: ignore
+        op2, steps2, failed2 = ode_path(C3, v3, mu, rule, opts_stiff, active=use & stiff)
         op = jax.tree_util.tree_map(lambda a, b: jnp.where(stiff, b, a), op1, op2)
         steps = jnp.where(stiff, steps2, steps1)
         failed = jnp.where(stiff, failed2, failed1)
