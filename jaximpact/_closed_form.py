@@ -25,7 +25,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
 from ._custom_types import Mat, Scalar, TanMat, TanVec, Vec
-from ._restitution import AbstractRule, Ivanov, Newton, Poisson, Stronge
+from ._restitution import RuleSpec
 
 # --------------------------------------------------------------------------------------------------
 # Gradient-safe primitives: the untaken branch of a `where` never sees 0 under a sqrt or a division,
@@ -285,21 +285,20 @@ def find_anchored_end(
     return Found(x, ok)
 
 
-def find_end(ph: Phase, rule: AbstractRule, v: Vec, I1: Point, I0: Point) -> Found:
+def find_end(ph: Phase, rule: RuleSpec, v: Vec, I1: Point, I0: Point) -> Found:
     """The end of the collision under `rule` on a phase, given the compression end `I1` and the energy
-    minimum `I0` (both already located)."""
-    k = rule.coefficient
-    if isinstance(rule, Newton):
-        level = -k * v[-1]
-        return find_increasing_root(ph.V[-1] - level, ph.b[-1], ph)
-    if isinstance(rule, Poisson):
-        x = jnp.maximum((1.0 + k) * I1.p - ph.start.p, 0.0)
-        return Found(x, x <= ph.length)
-    if isinstance(rule, Stronge):
-        return find_anchored_end(ph, "W", I1, k)
-    if isinstance(rule, Ivanov):
-        return find_anchored_end(ph, "E", I0, k)
-    raise TypeError(f"unknown restitution rule {type(rule).__name__}")
+    minimum `I0` (both already located). All four rules are evaluated and one selected by
+    `rule.kind`: a few flops, and one compiled path for every rule."""
+    k = rule.k
+    newton = find_increasing_root(ph.V[-1] + k * v[-1], ph.b[-1], ph)
+    xp = jnp.maximum((1.0 + k) * I1.p - ph.start.p, 0.0)
+    poisson = Found(xp, xp <= ph.length)
+    stronge = find_anchored_end(ph, "W", I1, k)
+    ivanov = find_anchored_end(ph, "E", I0, k)
+    cands = (newton, poisson, stronge, ivanov)
+    x = jnp.select([rule.kind == i for i in range(4)], [f.x for f in cands])
+    ok = jnp.select([rule.kind == i for i in range(4)], [f.ok for f in cands])
+    return Found(x, ok)
 
 
 def first_of(ph1: Phase, f1: Found, ph2: Phase, f2: Found) -> Point:
@@ -353,7 +352,7 @@ def turn_rate(C: Mat, v: Vec, mu: Scalar) -> Scalar:
     return jnp.abs(bt[0] * theta[1] - bt[1] * theta[0])
 
 
-def closed_form_path(C: Mat, v: Vec, mu: Scalar, rule: AbstractRule) -> Path:
+def closed_form_path(C: Mat, v: Vec, mu: Scalar, rule: RuleSpec) -> Path:
     """The exact path of a contact whose slip direction does not turn (module docstring)."""
     dim = C.shape[0]
     dtype = C.dtype
@@ -384,7 +383,7 @@ def closed_form_path(C: Mat, v: Vec, mu: Scalar, rule: AbstractRule) -> Path:
     return Path(I1, I0, end, L1, can_stick)
 
 
-def frictionless_path(C: Mat, v: Vec, rule: AbstractRule) -> Path:
+def frictionless_path(C: Mat, v: Vec, rule: RuleSpec) -> Path:
     """`mu = 0` known statically: one phase along `n`, no friction machinery at all."""
     dim = C.shape[0]
     dtype = C.dtype

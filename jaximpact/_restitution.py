@@ -12,12 +12,12 @@ along the path.
 """
 
 import abc
-from typing import ClassVar
+from typing import ClassVar, NamedTuple
 
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, ArrayLike, Float
+from jaxtyping import Array, ArrayLike, Float, Int
 
 from ._custom_types import Scalar
 
@@ -185,6 +185,23 @@ class Ivanov(AbstractRule):
 
     def describe(self) -> str:
         return "Ivanov's energy rule (4.1): T+ - T0 = eta^2 (T- - T0)"
+
+
+class RuleSpec(NamedTuple):
+    """A rule as data, for the path machinery: `kind` (0 Newton, 1 Poisson, 2 Stronge, 3 Ivanov) and
+    the coefficient `k`, both arrays. One compiled path then serves every rule, and a vmapped batch
+    may mix rules."""
+
+    kind: Int[Array, ""]
+    k: Float[Array, ""]
+
+
+RULE_KINDS: dict[str, int] = {"newton": 0, "poisson": 1, "stronge": 2, "ivanov": 3}
+
+
+def rule_spec(rule: "AbstractRule", dtype=None) -> RuleSpec:
+    k = jnp.asarray(rule.coefficient, dtype)
+    return RuleSpec(jnp.asarray(RULE_KINDS[rule.name], jnp.int32), k)
 
 
 RULES: dict[str, type[AbstractRule]] = {

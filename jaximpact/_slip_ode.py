@@ -47,7 +47,7 @@ from ._closed_form import (
     safe_norm,
 )
 from ._custom_types import Mat, Scalar, Vec
-from ._restitution import AbstractRule, Ivanov, Newton, Poisson, Stronge
+from ._restitution import RULE_KINDS, RuleSpec
 
 
 class OdeOptions(eqx.Module):
@@ -142,7 +142,8 @@ def _stage(y0, a, active, Cn, vn, mu, opts: OdeOptions) -> StageResult:
     ok = (res == dfx.RESULTS.successful) | (res == dfx.RESULTS.event_occurred)
     failed = jnp.where(ok, 0, jnp.where(res == dfx.RESULTS.max_steps_reached, 1, 2))
     failed = jnp.where(active, failed, 0)
-    return StageResult(y, hit, stick, sol.stats["num_steps"], failed)  # pyright: ignore
+    steps = jnp.asarray(sol.stats["num_steps"], jnp.int32)  # pyright: ignore
+    return StageResult(y, hit, stick, steps, jnp.asarray(failed, jnp.int32))
 
 
 def _close_sliver(y, Cn, vn, mu):
@@ -173,23 +174,20 @@ def _to_state(pt: Point, iscale, wscale, Cn, vn):
     return jnp.concatenate([I, (pt.W / wscale)[None], (pt.E / wscale)[None], vn + Cn @ I])
 
 
-def _end_form(rule: AbstractRule, vn, I1y, I0y, dtype):
+def _end_form(rule: RuleSpec, vn, I1y, I0y, dtype):
     """The end condition `a . (V_n, |V_tau|, p, W, E) + a0`, increasing through zero at the end, in
     dimensionless units, given the (dimensionless) states at `I1` and `I0`."""
-    k = rule.coefficient
+    k = rule.k
     z = jnp.zeros((), dtype)
     one = jnp.ones((), dtype)
-    if isinstance(rule, Newton):
-        return jnp.stack([one, z, z, z, z, k * vn[2]])
-    if isinstance(rule, Poisson):
-        return jnp.stack([z, z, one, z, z, -(1.0 + k) * I1y[2]])
-    if isinstance(rule, Stronge):
-        return jnp.stack([z, z, z, one, z, -(1.0 - k * k) * I1y[3]])
-    if isinstance(rule, Ivanov):
-        target = (1.0 - k * k) * I0y[4]
-        sgn = jnp.where(k >= 0, one, -one)
-        return jnp.stack([z, z, z, z, sgn, -sgn * target])
-    raise TypeError(f"unknown restitution rule {type(rule).__name__}")
+    sgn = jnp.where(k >= 0, one, -one)
+    forms = [
+        jnp.stack([one, z, z, z, z, k * vn[2]]),  # Newton: V_n - e |V_n-|
+        jnp.stack([z, z, one, z, z, -(1.0 + k) * I1y[2]]),  # Poisson: p - (1 + kappa) I1
+        jnp.stack([z, z, z, one, z, -(1.0 - k * k) * I1y[3]]),  # Stronge: W - W*
+        jnp.stack([z, z, z, z, sgn, -sgn * (1.0 - k * k) * I0y[4]]),  # Ivanov: +-(E - E*)
+    ]
+    return jnp.select([rule.kind == i for i in range(4)], forms)
 
 
 def _form_value(a, y, Cn, vn):
@@ -206,7 +204,7 @@ def ode_path(
     C: Mat,
     v: Vec,
     mu: Scalar,
-    rule: AbstractRule,
+    rule: RuleSpec,
     opts: OdeOptions,
     active: Bool[Array, ""] | bool = True,
 ) -> tuple[Path, Int[Array, ""], Int[Array, ""]]:
@@ -230,51 +228,70 @@ def ode_path(
     z = jnp.zeros((), dtype)
     one = jnp.ones((), dtype)
     y_start = jnp.concatenate([jnp.zeros(5, dtype), vn])
-
-    # Stage 0: end of compression, V_n = 0.
-    a0 = jnp.stack([one, z, z, z, z, z])
-    r0 = _stage(y_start, a0, jnp.asarray(active), Cn, vn, mu, opts)
-    # Stage 1: energy minimum, Z = V_n - mu |V_tau| = 0, from I1 (there Z = -mu |V_tau| < 0).
-    a1 = jnp.stack([one, -mu, z, z, z, z])
-    r1 = _stage(r0.y, a1, r0.hit, Cn, vn, mu, opts)
-
-    # The phase after stick, if the slip phase has already stopped: the milestones it did not reach.
-    stuck01 = r0.stick | r1.stick
-    y_stick01 = _close_sliver(jnp.where(r0.stick, r0.y, r1.y), Cn, vn, mu)
     bl = blocks(C)
     d2, can_stick = after_stick_direction(bl, mu)
-    tail01 = make_phase(C, v, _to_point(y_stick01, iscale, wscale), d2, inf)
-    I1 = _where_point(
-        r0.hit, _to_point(r0.y, iscale, wscale), at(tail01, find_compression_end(tail01).x)
-    )
-    I0 = _where_point(
-        r1.hit, _to_point(r1.y, iscale, wscale), at(tail01, find_min_energy(tail01).x)
-    )
-    y_I1 = _to_state(I1, iscale, wscale, Cn, vn)
-    y_I0 = _to_state(I0, iscale, wscale, Cn, vn)
+    a0 = jnp.stack([one, z, z, z, z, z])  # stage 0: end of compression, V_n = 0
+    a1 = jnp.stack([one, -mu, z, z, z, z])  # stage 1: energy minimum, Z = V_n - mu |V_tau| = 0
 
-    # Stage 2: the rule's end, from the latest checkpoint of the slip phase at which its condition has
-    # not yet been met. Stronge's W - W* and Ivanov's E - E* (eta >= 0) only rise once past their
-    # anchors (I1, I0); Ivanov's end for eta < 0 lies before I0, where E* - E rises.
-    a2 = _end_form(rule, vn, y_I1, y_I0, dtype)
-    h_start = _form_value(a2, y_start, Cn, vn)
-    h_I1 = _form_value(a2, r0.y, Cn, vn)
-    h_I0 = _form_value(a2, r1.y, Cn, vn)
-    h_stick = _form_value(a2, y_stick01, Cn, vn)
-    k = rule.coefficient
-    if isinstance(rule, Stronge):
-        start_ok, I1_ok, I0_ok, anchor_in_slip = False, True, True, r0.hit
-    elif isinstance(rule, Ivanov):
-        start_ok, I1_ok, I0_ok, anchor_in_slip = k < 0, k < 0, k >= 0, (r1.hit | (k < 0))
-    else:
-        start_ok, I1_ok, I0_ok, anchor_in_slip = True, True, True, jnp.asarray(True)
-    c_start = start_ok & (h_start <= 0)
-    c_I1 = I1_ok & r0.hit & (h_I1 <= 0)
-    c_I0 = I0_ok & r1.hit & (h_I0 <= 0)
-    end_in_tail01 = stuck01 & ((~anchor_in_slip) | (h_stick <= 0))
-    active2 = jnp.asarray(active) & (~end_in_tail01) & (c_start | c_I1 | c_I0)
-    y2 = jnp.where(c_I0, r1.y, jnp.where(c_I1, r0.y, y_start))
-    r2 = _stage(y2, a2, active2, Cn, vn, mu, opts)
+    def plan(r0: StageResult, r1: StageResult):
+        """What stages 0 and 1 imply: the milestones they missed (on the phase after stick, if the
+        slip phase already stopped) and where stage 2, the rule's end, starts."""
+        stuck01 = r0.stick | r1.stick
+        y_stick01 = _close_sliver(jnp.where(r0.stick, r0.y, r1.y), Cn, vn, mu)
+        tail01 = make_phase(C, v, _to_point(y_stick01, iscale, wscale), d2, inf)
+        I1 = _where_point(
+            r0.hit, _to_point(r0.y, iscale, wscale), at(tail01, find_compression_end(tail01).x)
+        )
+        I0 = _where_point(
+            r1.hit, _to_point(r1.y, iscale, wscale), at(tail01, find_min_energy(tail01).x)
+        )
+        y_I1 = _to_state(I1, iscale, wscale, Cn, vn)
+        y_I0 = _to_state(I0, iscale, wscale, Cn, vn)
+        # Stage 2 starts from the latest checkpoint of the slip phase at which the end condition
+        # has not yet been met. Stronge's W - W* and Ivanov's E - E* (eta >= 0) only rise once past
+        # their anchors (I1, I0); Ivanov's end for eta < 0 lies before I0, where E* - E rises.
+        a2 = _end_form(rule, vn, y_I1, y_I0, dtype)
+        h_start = _form_value(a2, y_start, Cn, vn)
+        h_I1 = _form_value(a2, r0.y, Cn, vn)
+        h_I0 = _form_value(a2, r1.y, Cn, vn)
+        h_stick = _form_value(a2, y_stick01, Cn, vn)
+        k = rule.k
+        is_s = rule.kind == RULE_KINDS["stronge"]
+        is_i = rule.kind == RULE_KINDS["ivanov"]
+        start_ok = jnp.where(is_s, False, jnp.where(is_i, k < 0, True))
+        I1_ok = jnp.where(is_i, k < 0, True)
+        I0_ok = jnp.where(is_i, k >= 0, True)
+        anchor_in_slip = jnp.where(is_s, r0.hit, jnp.where(is_i, r1.hit | (k < 0), True))
+        c_start = start_ok & (h_start <= 0)
+        c_I1 = I1_ok & r0.hit & (h_I1 <= 0)
+        c_I0 = I0_ok & r1.hit & (h_I0 <= 0)
+        end_in_tail01 = stuck01 & ((~anchor_in_slip) | (h_stick <= 0))
+        active2 = jnp.asarray(active) & (~end_in_tail01) & (c_start | c_I1 | c_I0)
+        y2 = jnp.where(c_I0, r1.y, jnp.where(c_I1, r0.y, y_start))
+        return I1, I0, stuck01, y_stick01, a2, y2, active2
+
+    # The three stages run as one scanned solve: one compiled diffeqsolve instead of three.
+    def body(results: StageResult, stage):
+        r0 = jax.tree_util.tree_map(lambda x: x[0], results)
+        r1 = jax.tree_util.tree_map(lambda x: x[1], results)
+        *_, a2, y2, active2 = plan(r0, r1)
+        y0 = jnp.select([stage == 0, stage == 1], [y_start, r0.y], y2)
+        a = jnp.select([stage == 0, stage == 1], [a0, a1], a2)
+        act = jnp.select([stage == 0, stage == 1], [jnp.asarray(active), r0.hit], active2)
+        r = _stage(y0, a, act, Cn, vn, mu, opts)
+        results = jax.tree_util.tree_map(lambda xs, x: xs.at[stage].set(x), results, r)
+        return results, None
+
+    empty = StageResult(
+        jnp.zeros((3, 8), dtype),
+        jnp.zeros(3, bool),
+        jnp.zeros(3, bool),
+        jnp.zeros(3, jnp.int32),
+        jnp.zeros(3, jnp.int32),
+    )
+    results, _ = jax.lax.scan(body, empty, jnp.arange(3))
+    r0, r1, r2 = (jax.tree_util.tree_map(lambda x, i=i: x[i], results) for i in range(3))
+    I1, I0, stuck01, y_stick01, *_ = plan(r0, r1)
 
     stuck = stuck01 | r2.stick
     y_stick = jnp.where(stuck01, y_stick01, _close_sliver(r2.y, Cn, vn, mu))

@@ -18,7 +18,7 @@ from ._closed_form import (
     safe_sqrt,
     turn_rate,
 )
-from ._restitution import AbstractRule, _is_concrete
+from ._restitution import AbstractRule, _is_concrete, rule_spec
 from ._slip_ode import OdeOptions, ode_path
 from ._solution import Coefficients, Solution, Status
 
@@ -71,7 +71,7 @@ def _check_shapes(C, v):
         )
 
 
-def _invalid_codes(C, v, mu, k, rule: AbstractRule):
+def _invalid_codes(C, v, mu, k, lo, hi):
     """Per-contact validation, as an integer status (0 if fine). Traceable."""
     dtype = C.dtype
     eps = jnp.finfo(dtype).eps
@@ -92,7 +92,6 @@ def _invalid_codes(C, v, mu, k, rule: AbstractRule):
             + Cs[0, 2] * (Cs[1, 0] * Cs[2, 1] - Cs[1, 1] * Cs[2, 0])
         )
         pd = pd & (det3 > 0)
-    lo, hi = rule.bounds
     k_ok = (k >= lo) & (k <= hi)
     mu_ok = jnp.asarray(True) if mu is None else mu >= 0
     code = jnp.where(
@@ -138,9 +137,9 @@ _MESSAGES = {
 }
 
 
-def _raise_eagerly(C, v, mu, k, rule):
+def _raise_eagerly(C, v, mu, k, lo, hi):
     """Concrete inputs: raise a clear ValueError before any work."""
-    code = int(np.asarray(_invalid_codes(C, v, mu, k, rule)))
+    code = int(np.asarray(_invalid_codes(C, v, mu, k, lo, hi)))
     if code:
         raise ValueError(_MESSAGES[code])
 
@@ -247,7 +246,7 @@ def solve(
 
     concrete = all(_is_concrete(x) for x in (C, v, k) + (() if muv is None else (muv,)))
     if throw and concrete:
-        _raise_eagerly(C, v, muv, k, rule)
+        _raise_eagerly(C, v, muv, k, *rule.bounds)
     # Which slip-phase solvers to build (static): with concrete data only the one needed.
     if opts_stiff is None or C.shape[0] == 2 and path != "ode":
         stiff_mode = "explicit"
@@ -256,13 +255,16 @@ def solve(
         stiff_mode = "stiff" if eig[-1] > STIFF_CONDITION * abs(eig[0]) else "explicit"
     else:
         stiff_mode = "both"
-    return _solve_impl(C, v, muv, rule, k, opts, opts_stiff, path, throw, stiff_mode)
+    spec = rule_spec(rule, dtype)
+    lo, hi = (jnp.asarray(b, dtype) for b in rule.bounds)
+    return _solve_impl(C, v, muv, spec, lo, hi, opts, opts_stiff, path, throw, stiff_mode)
 
 
 @eqx.filter_jit
-def _solve_impl(C, v, muv, rule, k, opts, opts_stiff, path, throw, stiff_mode):
+def _solve_impl(C, v, muv, spec, lo, hi, opts, opts_stiff, path, throw, stiff_mode):
     dtype = C.dtype
-    code = _invalid_codes(C, v, muv, k, rule)
+    k = spec.k
+    code = _invalid_codes(C, v, muv, k, lo, hi)
     if throw:
         codes = sorted(_MESSAGES)
         index = jnp.searchsorted(jnp.asarray(codes), code)
@@ -282,7 +284,7 @@ def _solve_impl(C, v, muv, rule, k, opts, opts_stiff, path, throw, stiff_mode):
     vw = jnp.where(bad, v_safe, v)
     muw = None if muv is None else jnp.where(bad, 0.0, muv)
     kw = jnp.where(bad, 0.5, k)
-    rw = eqx.tree_at(lambda r: r.coefficient, rule, kw)
+    rw = spec._replace(k=kw)
 
     path_, steps, failed, used_ode = _solve_path(
         Cw, vw, muw, rw, opts, path, opts_stiff, stiff_mode

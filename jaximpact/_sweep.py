@@ -5,9 +5,11 @@ How a sweep runs:
 
 - The inputs are enumerated lazily (a Cartesian `grid` in C order, last axis fastest, or the rows of a
   `table`), once per rule; rows are ordered rule-major.
-- Rows go through `jax.jit(jax.vmap(...))` of the scene's solve in chunks whose size comes from
+- Rows go through `jax.jit` of the vmapped solve in chunks whose size comes from
   `memory_budget_bytes`. Every chunk has the same shape (the last one is padded and the padding
-  dropped), so one compiled program serves the whole sweep, and the chunk size never changes a result.
+  dropped), so one compiled program serves the whole sweep; within a chunk each device evaluates its
+  rows in tiles of a fixed size (`lax.map` over tiles of `vmap`), so the chunk size never changes a
+  result, and XLA's temporaries are bounded by one tile.
 - Each chunk is placed with `NamedSharding(mesh, PartitionSpec("batch"))` on a one-axis mesh of the
   chosen devices, so the batch is split over them and the output stays sharded. In a multi-process
   run (`jax.distributed.initialize`) every process makes the same `sweep` call; each feeds only the
@@ -18,6 +20,26 @@ How a sweep runs:
   every frictionless one are closed form and never trace the ODE path. For a 3-D scene with friction
   the closed-form kernel also reports which rows' slip direction can turn; only those rows are
   gathered into smaller chunks that go through diffrax.
+
+Reproducibility: on a given set of devices the chunk size changes no bit of any closed-form row.
+A program partitioned over several devices is fused differently by XLA than the single-device one,
+and may round a few derived values differently in the last bit (observed: at most 1 ulp); statuses,
+regimes and flags are identical. Rows integrated by diffrax agree to the integration tolerance only
+(XLA rounds a row slightly differently by its position in a batch, and the adaptive step control
+amplifies it to about 1e-11 relative in float64).
+
+Several machines. Start the same script on every host (by hand, `mpirun`, SLURM `srun`, ...), call
+`jax.distributed.initialize(coordinator_address="HOST0:PORT", num_processes=P, process_id=i)`
+before anything else touches JAX, then make the same `sweep(...)` call everywhere. The mesh spans
+every process's devices; each process computes the inputs of each chunk but feeds only the rows of
+its own devices (`jax.make_array_from_process_local_data`); every process receives the gathered
+result, and with `out=` only process 0 writes the file. No scheduler of ours is involved:
+
+    import jax
+    jax.distributed.initialize(coordinator_address="10.0.0.1:12345", num_processes=2,
+                               process_id=int(os.environ["RANK"]))
+    from jaximpact import sweep
+    res = sweep("sphere", grid={"angle_deg": ..., "mu": ...}, coef=0.8, out="sweep.parquet")
 """
 
 import collections
@@ -61,11 +83,18 @@ _SUCCESS = STATUS_NAMES.index("successful")
 _NO_IMPACT = STATUS_NAMES.index("no_impact")
 _CATEGORIES = {"rule": None, "status": STATUS_NAMES, "regime": REGIMES}
 _SOLVE_OPTIONS = ("rtol", "atol", "solver", "max_steps", "stick_tol", "path", "adjoint")
-_MIN_ROWS_PER_DEVICE = 8
-# Estimated working memory per row beyond inputs and outputs (XLA temporaries), generous; the compiled
-# program's own memory analysis is checked against the budget after compilation.
-_TEMP_BYTES_CF = 4096
-_ODE_ROWS_PER_DEVICE = 128
+# Each device evaluates its part of a chunk in tiles of a fixed number of rows (`lax.map` over tiles
+# of `vmap`): XLA then compiles one tile shape whatever the chunk size, so the chunk size cannot
+# change a result, and the temporaries (bounded by one tile) stay in cache.
+_TILE_CF = 1024
+# Rows that go through diffrax run one tile of this size per device (the vmapped while loop runs
+# until the slowest row of its tile).
+_TILE_ODE = 128
+# Estimated XLA temporaries per row of a tile (generous); the compiled program's own memory analysis
+# is checked against the budget after compilation.
+_TEMP_BYTES_PER_TILE_ROW = 8192
+# Chunks larger than this gain nothing and make the progress bar coarse.
+_MAX_CHUNK_ROWS = 2**19
 
 
 # --------------------------------------------------------------------------------------------------
@@ -581,28 +610,54 @@ class _Placement:
 
 
 class _Kernel:
-    """One compiled program: the row function vmapped over a chunk, jitted with the batch axis
-    sharded over the placement's mesh (`jit` of `vmap`: `shard_map` around diffrax events fails)."""
+    """One compiled program for a chunk: the batch axis sharded over the placement's mesh (`jit` with
+    shardings, not `shard_map`, which fails around diffrax events), and each device's rows evaluated
+    in tiles of `tile` rows (`lax.map` over tiles of `vmap` of the row function)."""
 
-    def __init__(self, row_fn, key, placement: _Placement, chunk: int):
+    def __init__(self, row_fn, key, placement: _Placement, chunk: int, tile: int):
+        if chunk % (placement.n * tile):
+            raise AssertionError("a chunk is a whole number of tiles per device")
         self.row_fn = row_fn
         self.key = key
         self.placement = placement
         self.chunk = chunk
+        self.tile = tile
         self.compile_s = 0.0
         self.memory = None
         self._compiled = None
 
+    def _program(self):
+        p, chunk, tile = self.placement, self.chunk, self.tile
+        n = p.n
+        k = chunk // (n * tile)
+        split_sharding = jax.sharding.NamedSharding(p.mesh, jax.sharding.PartitionSpec("batch"))
+        rows = jax.vmap(jax.vmap(self.row_fn, in_axes=(0, None)), in_axes=(0, None))
+
+        def split(a):  # (chunk, ...) -> (k, n, tile, ...): device d holds [:, d]
+            a = a.reshape((n, k, tile) + a.shape[1:])
+            a = jax.lax.with_sharding_constraint(a, split_sharding)
+            return jnp.moveaxis(a, 1, 0)
+
+        def join(a):
+            return jnp.moveaxis(a, 0, 1).reshape((chunk,) + a.shape[3:])
+
+        def program(x, c):
+            tiles = jax.tree.map(split, x)
+            out = jax.lax.map(lambda xt: rows(xt, c), tiles)
+            return jax.tree.map(join, out)
+
+        return program
+
     def compile(self, x_spec: dict, c_spec: dict) -> "_Kernel":
         p = self.placement
-        ckey = None if self.key is None else (self.key, self.chunk, p.key)
+        ckey = None if self.key is None else (self.key, self.chunk, self.tile, p.key)
         cached = _cache_get(ckey)
         if cached is not None:
             self._compiled, self.memory = cached
             return self
         t0 = time.perf_counter()
         f = jax.jit(
-            jax.vmap(self.row_fn, in_axes=(0, None)),
+            self._program(),
             in_shardings=(p.batch, p.replicated),
             out_shardings=p.batch,
         )
@@ -1029,6 +1084,7 @@ class _Plan:
     static: dict
     inputs: _Inputs
     available: list[str]  # output columns of this scene, in table order
+    outputs: tuple[str, ...] | None = None  # the columns the compiled program returns (None: all)
 
     @property
     def x_spec(self) -> dict:
@@ -1055,10 +1111,14 @@ class _Plan:
         else:
             base, extra = _generic_row, {"scene_fn": self.scene_fn, "mode": mode}
 
+        keep = None if self.outputs is None else set(self.outputs) | {"_needs_ode"}
+
         def row(x, c):
-            return base(
+            out = base(
                 {**c, **x}, rule_cls=rule_cls, static=static, solve_options=solve_options, **extra
             )
+            # Unreturned columns cost nothing: XLA drops what does not reach an output.
+            return out if keep is None else {k: v for k, v in out.items() if k in keep}
 
         return row
 
@@ -1077,6 +1137,7 @@ class _Plan:
             tuple(opts),
             spec(self.x_spec),
             spec(self.c_spec),
+            self.outputs,
         )
 
 
@@ -1278,29 +1339,30 @@ def _swept_inputs(grid, table) -> dict[str, np.ndarray]:
 
 
 def _chunking(plan: _Plan, placement, kept, budget, chunk_size, out_bytes_row, in_bytes_row):
-    """Rows per chunk from the memory budget (or `chunk_size`), a multiple of the device count."""
+    """Rows per chunk from the memory budget (or `chunk_size`): a multiple of the devices' tiles."""
     n_total = plan.inputs.n * len(plan.rules)
     io_bytes = 2 * in_bytes_row + 3 * sum(out_bytes_row.values())  # host and device copies
     kept_bytes = n_total * sum(out_bytes_row[k] for k in kept)
-    row_bytes = io_bytes + _TEMP_BYTES_CF
-    chunk_budget = budget - kept_bytes
-    ndev = placement.n
-    min_chunk = _MIN_ROWS_PER_DEVICE * ndev
+    unit = placement.n * _TILE_CF  # the smallest chunk
+    temp_bytes = unit * _TEMP_BYTES_PER_TILE_ROW
+    chunk_budget = budget - kept_bytes - temp_bytes
     if chunk_size is not None:
         if int(chunk_size) < 1:
             raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
-        return -(-int(chunk_size) // ndev) * ndev, io_bytes, row_bytes, kept_bytes, chunk_budget
-    if chunk_budget < min_chunk * row_bytes:
+        chunk = -(-int(chunk_size) // unit) * unit
+        return chunk, io_bytes, kept_bytes, chunk_budget
+    if chunk_budget < unit * io_bytes:
         raise ValueError(
             f"memory_budget_bytes={budget} is too small: keeping {len(kept)} output columns of "
             f"{n_total} rows in memory needs about {kept_bytes / 1e9:.3g} GB, and a chunk needs "
-            f"{min_chunk * row_bytes / 1e6:.3g} MB more; stream the table to a file (out=...), "
-            "keep fewer columns (columns=[...] or columns='observables'), or raise the budget"
+            f"{(unit * io_bytes + temp_bytes) / 1e6:.3g} MB more; stream the table to a file "
+            "(out=...), keep fewer columns (columns=[...] or columns='observables'), or raise "
+            "the budget"
         )
-    max_per = max(chunk_budget // row_bytes // ndev, _MIN_ROWS_PER_DEVICE)
-    # A power of two per device, so that sweeps of similar sizes share one compiled program.
-    per = _next_pow2(max(-(-plan.inputs.n // ndev), _MIN_ROWS_PER_DEVICE))
-    return int(min(per, max_per)) * ndev, io_bytes, row_bytes, kept_bytes, chunk_budget
+    max_tiles = max(min(chunk_budget // io_bytes, _MAX_CHUNK_ROWS) // unit, 1)
+    # A power of two of tiles, so that sweeps of similar sizes share one compiled program.
+    tiles = _next_pow2(-(-plan.inputs.n // unit))
+    return int(min(tiles, max_tiles)) * unit, io_bytes, kept_bytes, chunk_budget
 
 
 def sweep(
@@ -1349,8 +1411,9 @@ def sweep(
         follows from it. Default: a quarter of the physical memory (at most 16 GiB). A kept result
         that alone exceeds the budget is a `ValueError` (stream it with `out=`, or keep fewer
         columns).
-    - `chunk_size`: rows per chunk, overriding the budget (rounded up to a multiple of the devices).
-        The chunk size does not change any result.
+    - `chunk_size`: rows per chunk, overriding the budget (rounded up to whole tiles of 1024 rows
+        per device). The chunk size does not change any result: each device evaluates its rows in
+        tiles of a fixed size, so one tile program serves every chunk size.
     - `devices`: None (every device: all local ones, or every process's in a multi-process run),
         an int `N` (the first `N` local devices), or a list of devices.
     - `progress`: a progress bar over chunks (tqdm): None shows it for a multi-chunk sweep on a
@@ -1382,6 +1445,7 @@ def sweep(
     t_start = time.perf_counter()
     plan = _build_plan(scene, grid, table, rules, solve_options, dtype, scene_params)
     cols = _select_columns(columns, plan.available, "columns")
+    plan.outputs = tuple(cols)
     if out is not None:
         kept = [] if keep is None else _select_columns(keep, cols, "keep")
     elif keep is not None:
@@ -1409,22 +1473,24 @@ def sweep(
     in_bytes_row = sum(
         int(np.prod(s, dtype=np.int64)) * plan.dtype.itemsize for s, _ in plan.x_spec.values()
     )
-    chunk, io_bytes, row_bytes, kept_bytes, chunk_budget = _chunking(
+    chunk, io_bytes, kept_bytes, chunk_budget = _chunking(
         plan, placement, kept, budget, chunk_size, out_bytes_row, in_bytes_row
     )
     ndev = placement.n
-    min_chunk = _MIN_ROWS_PER_DEVICE * ndev
+    unit = ndev * _TILE_CF
 
     def compiled(rn, mode, rows):
-        k = _Kernel(plan.row(rn, mode), plan.kernel_key(rn, mode), placement, rows)
+        tile = _TILE_CF if mode == "cf" else _TILE_ODE
+        k = _Kernel(plan.row(rn, mode), plan.kernel_key(rn, mode), placement, rows, tile)
         return k.compile(plan.x_spec, plan.c_spec)
 
     first = compiled(plan.rules[0], "cf", chunk)
     t_compile = first.compile_s
     measured = None if first.memory is None else chunk * io_bytes + first.memory
-    if chunk_size is None and measured is not None and measured > chunk_budget > 0:
+    if chunk_size is None and measured is not None and measured > budget - kept_bytes:
         # The estimate was too small for this program: shrink to what the budget allows.
-        smaller = max(int(chunk * chunk_budget / measured) // ndev * ndev, min_chunk)
+        room = budget - kept_bytes - first.memory
+        smaller = max(int(room // io_bytes) // unit * unit, unit)
         if smaller < chunk:
             chunk = smaller
             first = compiled(plan.rules[0], "cf", chunk)
@@ -1433,11 +1499,7 @@ def sweep(
     for rn in plan.rules[1:]:
         kernels[rn] = compiled(rn, "cf", chunk)
         t_compile += kernels[rn].compile_s
-    # The rows that go through diffrax run in batches of a fixed size per device, whatever the chunk
-    # size, the budget or the device count: an adaptive integration amplifies the last-bit
-    # differences that XLA's batch-shape-dependent code can make, so only a fixed shape gives
-    # bitwise-reproducible ODE rows.
-    ode_chunk = _ODE_ROWS_PER_DEVICE * ndev if plan.partition else 0
+    ode_chunk = _TILE_ODE * ndev if plan.partition else 0
 
     run = _execute(
         plan, placement, kernels, chunk, ode_chunk, compiled, cols, kept, out_spec, sink, progress
@@ -1450,7 +1512,8 @@ def sweep(
         "n_devices": ndev,
         "n_processes": jax.process_count(),
         "memory_budget_bytes": budget,
-        "bytes_per_row": row_bytes,
+        "bytes_per_row": io_bytes,
+        "tile_rows": _TILE_CF,
         "measured_chunk_bytes": measured,
         "kept_bytes": kept_bytes,
         "compile_s": t_compile + run["compile_s"],

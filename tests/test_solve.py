@@ -1,0 +1,174 @@
+"""`jaximpact.solve`: the contract, validation, statuses and what is (not) computed."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaximpact as ji
+
+ROD_C = jnp.array([[4.0, -3.0], [-3.0, 4.0]])
+ROD_V = jnp.array([0.6, -1.0])
+C3 = jnp.array([[2.0, 0.3, 0.4], [0.3, 1.5, -0.2], [0.4, -0.2, 1.0]])
+V3 = jnp.array([0.5, -0.4, -1.0])
+
+
+def test_solution_fields():
+    sol = ji.solve(ROD_C, ROD_V, mu=1.0, rule=ji.Newton(0.8))
+    for name in (
+        "impulse",
+        "v_plus",
+        "energy_change",
+        "p_compression",
+        "p_min_energy",
+        "p_end",
+        "p_stick",
+        "stuck",
+        "coefficients",
+        "status",
+        "num_steps",
+    ):
+        assert hasattr(sol, name)
+    assert set(sol.coefficients.as_dict()) == {"newton", "poisson", "stronge", "ivanov"}
+    assert sol.impulse.shape == (2,)
+    assert int(sol.num_steps) == 0 and not bool(sol.used_ode)
+    assert ji.status_name(sol.status_code) == "successful"
+    # V+ = V- + C I (2.3) and Kelvin's formula (2.5)
+    np.testing.assert_allclose(sol.v_plus, ROD_V + ROD_C @ sol.impulse, atol=1e-15)
+    assert abs(float(sol.energy_change) - 0.5 * float((ROD_V + sol.v_plus) @ sol.impulse)) < 1e-15
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        (dict(C=jnp.array([[1.0, 0.5], [0.4, 1.0]])), "not symmetric"),
+        (dict(C=jnp.array([[1.0, 2.0], [2.0, 1.0]])), "not positive definite"),
+        (dict(C=jnp.array([[1.0, 0.0], [0.0, jnp.nan]])), "NaN or infinite"),
+        (dict(v=jnp.array([jnp.inf, -1.0])), "NaN or infinite"),
+        (dict(mu=-0.1), "mu is negative"),
+        (dict(mu=jnp.nan), "NaN or infinite"),
+        (dict(C=jnp.eye(3)), "v_minus must have shape"),
+        (dict(C=jnp.eye(4), v=jnp.ones(4)), "C must have shape"),
+    ],
+)
+def test_bad_input_raises_naming_the_argument(kwargs, match):
+    C = kwargs.get("C", ROD_C)
+    v = kwargs.get("v", ROD_V)
+    mu = kwargs.get("mu", 0.5)
+    with pytest.raises(ValueError, match=match):
+        ji.solve(C, v, mu=mu, rule=ji.Newton(0.5))
+
+
+@pytest.mark.parametrize(
+    "cls,value",
+    [(ji.Newton, 1.2), (ji.Poisson, -0.1), (ji.Stronge, 1.5), (ji.Ivanov, -1.5), (ji.Ivanov, 1.01)],
+)
+def test_coefficient_out_of_range_raises(cls, value):
+    with pytest.raises(ValueError, match="must lie in"):
+        cls(value)
+
+
+def test_coefficient_out_of_range_traced_is_reported():
+    f = jax.jit(
+        lambda k: ji.solve(ROD_C, ROD_V, mu=0.5, rule=ji.Newton(k), throw=False).status_code
+    )
+    assert ji.status_name(f(1.5)) == "coefficient_out_of_range"
+    assert ji.status_name(f(0.5)) == "successful"
+
+
+def test_throw_inside_jit_raises():
+    f = jax.jit(lambda mu: ji.solve(ROD_C, ROD_V, mu=mu, rule=ji.Newton(0.5)).p_end)
+    with pytest.raises(Exception, match="mu is negative"):
+        jax.block_until_ready(f(-1.0))
+
+
+@pytest.mark.parametrize("vn", [0.0, 0.3])
+def test_separating_or_resting_contact_is_no_impact(vn):
+    v = jnp.array([0.7, vn])
+    sol = ji.solve(ROD_C, v, mu=0.5, rule=ji.Poisson(0.5))
+    assert ji.status_name(sol.status_code) == "no_impact"
+    np.testing.assert_array_equal(sol.impulse, [0.0, 0.0])
+    np.testing.assert_array_equal(sol.v_plus, v)
+    assert float(sol.energy_change) == 0.0
+    assert np.isnan(float(sol.coefficients.newton))
+    assert "no impact" in sol.messages()
+
+
+def test_vmap_bad_rows_do_not_poison_others():
+    # planar rows (closed form); the same on the integrated path is in test_vmap.py
+    R2 = jnp.array([[2.0, -0.7], [-0.7, 1.5]])
+    good = [(ROD_C, ROD_V, 1.0), (R2, jnp.array([-0.3, -0.5]), 0.2)]
+    Cs = jnp.stack([ROD_C, ROD_C.at[0, 1].set(9.0), ROD_C, R2, -ROD_C, ROD_C])
+    vs = jnp.stack(
+        [ROD_V, ROD_V, ROD_V.at[0].set(jnp.nan), good[1][1], ROD_V, jnp.array([0.2, 0.5])]
+    )
+    mus = jnp.array([1.0, 0.5, 0.5, 0.2, 0.5, 0.5])
+    f = jax.jit(jax.vmap(lambda C, v, mu: ji.solve(C, v, mu=mu, rule=ji.Stronge(0.7), throw=False)))
+    out = f(Cs, vs, mus)
+    names = [ji.status_name(c) for c in np.asarray(out.status_code)]
+    assert names == [
+        "successful",
+        "c_not_symmetric",
+        "nonfinite_input",
+        "successful",
+        "c_not_positive_definite",
+        "no_impact",
+    ]
+    for i, (C, v, mu) in zip([0, 3], good):
+        one = ji.solve(C, v, mu=mu, rule=ji.Stronge(0.7))
+        np.testing.assert_allclose(out.impulse[i], one.impulse, rtol=1e-13, atol=1e-15)
+    assert np.all(np.isnan(np.asarray(out.impulse[1])))
+    negmu = jax.vmap(lambda mu: ji.solve(ROD_C, ROD_V, mu=mu, rule=ji.Newton(0.5), throw=False))(
+        jnp.array([0.3, -1.0])
+    )
+    assert [ji.status_name(c) for c in np.asarray(negmu.status_code)] == [
+        "successful",
+        "negative_mu",
+    ]
+    assert isinstance(out.messages(), list) and "not symmetric" in out.messages()[1]
+
+
+def _has_while(fn, *args):
+    return "while" in str(jax.make_jaxpr(fn)(*args))
+
+
+def test_planar_solve_has_no_while_loop():
+    fn = lambda C, v, mu, k: ji.solve(C, v, mu=mu, rule=ji.Ivanov(k)).p_end  # noqa: E731
+    assert not _has_while(fn, ROD_C, ROD_V, 1.0, 0.5)
+    fn = lambda C, v, mu, k: ji.solve(C, v, mu=mu, rule=ji.Ivanov(k), path="ode").p_end  # noqa: E731
+    assert _has_while(fn, ROD_C, ROD_V, 1.0, 0.5)
+
+
+def test_frictionless_scene_builds_no_friction_machinery():
+    fn = lambda C, v, k: ji.solve(C, v, mu=None, rule=ji.Newton(k)).p_end  # noqa: E731
+    jaxpr = str(jax.make_jaxpr(fn)(C3, V3, 0.5))
+    assert "while" not in jaxpr
+    sol = ji.solve(C3, V3, mu=None, rule=ji.Newton(0.5))
+    # mu = 0: V_n linear with slope (C n, n); I along n
+    np.testing.assert_allclose(sol.impulse[:2], [0.0, 0.0], atol=0)
+    assert abs(float(sol.p_compression) - 1.0 / 1.0) < 1e-15
+    np.testing.assert_allclose(
+        sol.impulse,
+        ji.solve(C3, V3, mu=0.0 * jnp.ones(()), rule=ji.Newton(0.5)).impulse,
+        atol=1e-15,
+    )
+    # a 3-D contact integrates only when its slip direction can turn
+    assert _has_while(lambda C, v: ji.solve(C, v, mu=0.5, rule=ji.Newton(0.5)).p_end, C3, V3)
+
+
+def test_paths_agree_where_direction_cannot_turn():
+    # planar: closed form against the integrator (all four rules), and 3-D with V_tau- = 0
+    rules = [ji.Newton(0.6), ji.Poisson(0.6), ji.Stronge(0.6), ji.Ivanov(0.6), ji.Ivanov(-0.4)]
+    for rule in rules:
+        a = ji.solve(ROD_C, ROD_V, mu=1.0, rule=rule)
+        b = ji.solve(ROD_C, ROD_V, mu=1.0, rule=rule, path="ode")
+        assert bool(b.used_ode) and not bool(a.used_ode)
+        np.testing.assert_allclose(a.impulse, b.impulse, rtol=1e-9, atol=1e-10)
+        assert abs(float(a.energy_change) - float(b.energy_change)) < 1e-9
+
+
+def test_status_enumeration_messages():
+    assert len(ji.STATUS_NAMES) == len(set(ji.STATUS_NAMES))
+    for i, name in enumerate(ji.STATUS_NAMES):
+        assert ji.status_name(i) == name
+        assert isinstance(ji.status_message(i), str) and ji.status_message(i)
