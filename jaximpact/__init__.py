@@ -36,10 +36,12 @@ from ._observables import (
     sphere_rebound as sphere_rebound,
 )
 from ._restitution import (
+    RULE_KINDS as RULE_KINDS,
     AbstractRule as AbstractRule,
     Ivanov as Ivanov,
     Newton as Newton,
     Poisson as Poisson,
+    RuleSpec as RuleSpec,
     Stronge as Stronge,
     rule_from_name as rule_from_name,
 )

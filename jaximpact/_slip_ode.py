@@ -45,6 +45,7 @@ from ._closed_form import (
     make_phase,
     safe_div,
     safe_norm,
+    safe_sqrt,
 )
 from ._custom_types import Mat, Scalar, Vec
 from ._restitution import RULE_KINDS, RuleSpec
@@ -86,14 +87,27 @@ def _vector_field(s, y, args):
     return jnp.concatenate([dI, (V[2] * w)[None], ((V[2] - mu * w) * w)[None], dV])
 
 
-def _target(t, y, args, **kwargs):
-    """A milestone condition written as one linear form `a . (V_n, |V_tau|, p, W, E) + a0`, so one
-    compiled solve serves every milestone and rule."""
-    V = _velocity(y, args)
+def _form_value(a, y):
+    """A milestone condition, increasing through 0 at the milestone, encoded by the vector `a` so
+    that one compiled solve serves every milestone and rule:
+
+    - linear (`a[6] = 0`): `a[:5] . (V_n, |V_tau|, p, W, E) + a[5]`;
+    - energetic (`a[6] = 1`, Stronge and Ivanov): `sign(p - p_a) sqrt(F - F_a) - k sqrt(-F_a)` with
+      `F = W` (`a[9] = 0`) or `E` (`a[9] = 1`) and the anchor `(p_a, F_a) = (a[7], a[8])`, `k = a[10]`.
+      `F - F_a` is quadratic at the anchor (`W` at `I1`, `E` at `I0`), so its square root is linear
+      there: the root is simple for every coefficient, where `F - (1 - k^2) F_a` would have a double
+      root at `k = 0` (NOTES trap 8) on which Newton's method stalls.
+    """
+    V = y[5:8]
     w = safe_norm(V[:2])
-    a = args["a"]
-    h = a[0] * V[2] + a[1] * w + a[2] * y[2] + a[3] * y[3] + a[4] * y[4] + a[5]
-    return _event_dtype(h)
+    lin = a[0] * V[2] + a[1] * w + a[2] * y[2] + a[3] * y[3] + a[4] * y[4] + a[5]
+    F = jnp.where(a[9] > 0.5, y[4], y[3])
+    sq = jnp.sign(y[2] - a[7]) * safe_sqrt(jnp.maximum(F - a[8], 0.0)) - a[10] * safe_sqrt(-a[8])
+    return jnp.where(a[6] > 0.5, sq, lin)
+
+
+def _target(t, y, args, **kwargs):
+    return _event_dtype(_form_value(args["a"], y))
 
 
 def _stick(t, y, args, **kwargs):
@@ -175,25 +189,28 @@ def _to_state(pt: Point, iscale, wscale, Cn, vn):
 
 
 def _end_form(rule: RuleSpec, vn, I1y, I0y, dtype):
-    """The end condition `a . (V_n, |V_tau|, p, W, E) + a0`, increasing through zero at the end, in
-    dimensionless units, given the (dimensionless) states at `I1` and `I0`."""
+    """The end condition (see `_form_value`), in dimensionless units, given the (dimensionless)
+    states at `I1` and `I0`."""
     k = rule.k
     z = jnp.zeros((), dtype)
     one = jnp.ones((), dtype)
-    sgn = jnp.where(k >= 0, one, -one)
     forms = [
-        jnp.stack([one, z, z, z, z, k * vn[2]]),  # Newton: V_n - e |V_n-|
-        jnp.stack([z, z, one, z, z, -(1.0 + k) * I1y[2]]),  # Poisson: p - (1 + kappa) I1
-        jnp.stack([z, z, z, one, z, -(1.0 - k * k) * I1y[3]]),  # Stronge: W - W*
-        jnp.stack([z, z, z, z, sgn, -sgn * (1.0 - k * k) * I0y[4]]),  # Ivanov: +-(E - E*)
+        _form([one, z, z, z, z, k * vn[2]], dtype),  # Newton: V_n - e |V_n-|
+        _form([z, z, one, z, z, -(1.0 + k) * I1y[2]], dtype),  # Poisson: p - (1 + kappa) I1
+        _form([z] * 6, dtype, sq=(I1y[2], I1y[3], 0.0, k)),  # Stronge: W from I1
+        _form([z] * 6, dtype, sq=(I0y[2], I0y[4], 1.0, k)),  # Ivanov: E from I0
     ]
     return jnp.select([rule.kind == i for i in range(4)], forms)
 
 
-def _form_value(a, y, Cn, vn):
-    V = y[5:8]
-    w = safe_norm(V[:2])
-    return a[0] * V[2] + a[1] * w + a[2] * y[2] + a[3] * y[3] + a[4] * y[4] + a[5]
+def _form(lin, dtype, sq=None):
+    z = jnp.zeros((), dtype)
+    if sq is None:
+        tail = [z, z, z, z, z]
+    else:
+        pa, Fa, which, k = sq
+        tail = [jnp.ones((), dtype), pa, Fa, jnp.asarray(which, dtype), k]
+    return jnp.stack([jnp.asarray(x, dtype) for x in list(lin) + tail])
 
 
 def _where_point(c, a: Point, b: Point) -> Point:
@@ -230,8 +247,8 @@ def ode_path(
     y_start = jnp.concatenate([jnp.zeros(5, dtype), vn])
     bl = blocks(C)
     d2, can_stick = after_stick_direction(bl, mu)
-    a0 = jnp.stack([one, z, z, z, z, z])  # stage 0: end of compression, V_n = 0
-    a1 = jnp.stack([one, -mu, z, z, z, z])  # stage 1: energy minimum, Z = V_n - mu |V_tau| = 0
+    a0 = _form([one, z, z, z, z, z], dtype)  # stage 0: end of compression, V_n = 0
+    a1 = _form([one, -mu, z, z, z, z], dtype)  # stage 1: energy minimum, Z = V_n - mu |V_tau|
 
     def plan(r0: StageResult, r1: StageResult):
         """What stages 0 and 1 imply: the milestones they missed (on the phase after stick, if the
@@ -247,34 +264,28 @@ def ode_path(
         )
         y_I1 = _to_state(I1, iscale, wscale, Cn, vn)
         y_I0 = _to_state(I0, iscale, wscale, Cn, vn)
-        # Stage 2 starts from the latest checkpoint of the slip phase at which the end condition
-        # has not yet been met. Stronge's W - W* and Ivanov's E - E* (eta >= 0) only rise once past
-        # their anchors (I1, I0); Ivanov's end for eta < 0 lies before I0, where E* - E rises.
+        # Stage 2 starts from the latest checkpoint of the slip phase at which the end condition has
+        # not yet been met (every end condition increases along the path). A coefficient of 0 ends
+        # at the anchor itself (I1, or I0 for Ivanov's rule): no solve.
         a2 = _end_form(rule, vn, y_I1, y_I0, dtype)
-        h_start = _form_value(a2, y_start, Cn, vn)
-        h_I1 = _form_value(a2, r0.y, Cn, vn)
-        h_I0 = _form_value(a2, r1.y, Cn, vn)
-        h_stick = _form_value(a2, y_stick01, Cn, vn)
-        k = rule.k
-        is_s = rule.kind == RULE_KINDS["stronge"]
-        is_i = rule.kind == RULE_KINDS["ivanov"]
-        start_ok = jnp.where(is_s, False, jnp.where(is_i, k < 0, True))
-        I1_ok = jnp.where(is_i, k < 0, True)
-        I0_ok = jnp.where(is_i, k >= 0, True)
-        anchor_in_slip = jnp.where(is_s, r0.hit, jnp.where(is_i, r1.hit | (k < 0), True))
-        c_start = start_ok & (h_start <= 0)
-        c_I1 = I1_ok & r0.hit & (h_I1 <= 0)
-        c_I0 = I0_ok & r1.hit & (h_I0 <= 0)
-        end_in_tail01 = stuck01 & ((~anchor_in_slip) | (h_stick <= 0))
-        active2 = jnp.asarray(active) & (~end_in_tail01) & (c_start | c_I1 | c_I0)
+        h_start = _form_value(a2, y_start)
+        h_I1 = _form_value(a2, r0.y)
+        h_I0 = _form_value(a2, r1.y)
+        h_stick = _form_value(a2, y_stick01)
+        c_start = h_start <= 0
+        c_I1 = r0.hit & (h_I1 <= 0)
+        c_I0 = r1.hit & (h_I0 <= 0)
+        end_in_tail01 = stuck01 & (h_stick <= 0)
+        at_anchor = rule.k == 0
+        active2 = jnp.asarray(active) & (~end_in_tail01) & (~at_anchor) & (c_start | c_I1 | c_I0)
         y2 = jnp.where(c_I0, r1.y, jnp.where(c_I1, r0.y, y_start))
-        return I1, I0, stuck01, y_stick01, a2, y2, active2
+        return I1, I0, stuck01, y_stick01, a2, y2, active2, at_anchor
 
     # The three stages run as one scanned solve: one compiled diffeqsolve instead of three.
     def body(results: StageResult, stage):
         r0 = jax.tree_util.tree_map(lambda x: x[0], results)
         r1 = jax.tree_util.tree_map(lambda x: x[1], results)
-        *_, a2, y2, active2 = plan(r0, r1)
+        *_, a2, y2, active2, _ = plan(r0, r1)
         y0 = jnp.select([stage == 0, stage == 1], [y_start, r0.y], y2)
         a = jnp.select([stage == 0, stage == 1], [a0, a1], a2)
         act = jnp.select([stage == 0, stage == 1], [jnp.asarray(active), r0.hit], active2)
@@ -291,7 +302,7 @@ def ode_path(
     )
     results, _ = jax.lax.scan(body, empty, jnp.arange(3))
     r0, r1, r2 = (jax.tree_util.tree_map(lambda x, i=i: x[i], results) for i in range(3))
-    I1, I0, stuck01, y_stick01, *_ = plan(r0, r1)
+    I1, I0, stuck01, y_stick01, *_, at_anchor = plan(r0, r1)
 
     stuck = stuck01 | r2.stick
     y_stick = jnp.where(stuck01, y_stick01, _close_sliver(r2.y, Cn, vn, mu))
@@ -299,6 +310,8 @@ def ode_path(
     tail = make_phase(C, v, stick_point, d2, inf)
     end_tail = at(tail, find_end(tail, rule, v, I1, I0).x)
     end = _where_point(r2.hit, _to_point(r2.y, iscale, wscale), end_tail)
+    anchor = _where_point(rule.kind == RULE_KINDS["ivanov"], I0, I1)
+    end = _where_point(at_anchor, anchor, end)
 
     p_stick = jnp.where(stuck, stick_point.p, inf)
     steps = r0.steps + r1.steps + r2.steps

@@ -18,7 +18,7 @@ from ._closed_form import (
     safe_sqrt,
     turn_rate,
 )
-from ._restitution import AbstractRule, _is_concrete, rule_spec
+from ._restitution import RULE_KINDS, AbstractRule, RuleSpec, _is_concrete, rule_spec
 from ._slip_ode import OdeOptions, ode_path
 from ._solution import Coefficients, Solution, Status
 
@@ -179,7 +179,8 @@ def solve(
     - `mu`: the friction coefficient (`>= 0`). `None` (or a Python `0`) states statically that the
         contact is frictionless: no friction machinery is built.
     - `rule`: [`jaximpact.Newton`][], [`jaximpact.Poisson`][], [`jaximpact.Stronge`][] or
-        [`jaximpact.Ivanov`][].
+        [`jaximpact.Ivanov`][]; or a [`jaximpact.RuleSpec`][] `(kind, coefficient)` of arrays, so that
+        one compiled solve serves a batch that mixes rules (`jaximpact.RULE_KINDS` names the kinds).
     - `rtol`, `atol`: tolerances of the slip-phase integration, relative to the contact's own scale
         (`|V-|` and `tr(C) / dim`). Defaults: `1e-11`, `1e-13` in float64; `1e-5`, `1e-7` in float32.
     - `solver`: any adaptive diffrax solver (default `diffrax.Dopri8()` in float64,
@@ -215,12 +216,20 @@ def solve(
         raise ValueError(
             f"mu must be a scalar per contact (use jax.vmap for a batch); got {muv.shape}"
         )
-    if not isinstance(rule, AbstractRule):
+    if isinstance(rule, RuleSpec):
+        # rules as data (kind, coefficient): one compiled solve for a batch that mixes rules
+        spec = RuleSpec(jnp.asarray(rule.kind, jnp.int32), jnp.asarray(rule.k, dtype))
+        lo = jnp.where(spec.kind == RULE_KINDS["ivanov"], -1.0, 0.0).astype(dtype)
+        hi = jnp.ones((), dtype)
+    elif isinstance(rule, AbstractRule):
+        spec = rule_spec(rule, dtype)
+        lo, hi = (jnp.asarray(b, dtype) for b in rule.bounds)
+    else:
         raise TypeError(
             "rule must be one of jaximpact.Newton(e), Poisson(kappa), Stronge(eta), Ivanov(eta); "
             f"got {type(rule).__name__}"
         )
-    k = jnp.asarray(rule.coefficient, dtype)
+    k = spec.k
     if jnp.ndim(k) != 0:
         raise ValueError(
             "the rule's coefficient must be a scalar per contact (use jax.vmap for a batch)"
@@ -246,7 +255,7 @@ def solve(
 
     concrete = all(_is_concrete(x) for x in (C, v, k) + (() if muv is None else (muv,)))
     if throw and concrete:
-        _raise_eagerly(C, v, muv, k, *rule.bounds)
+        _raise_eagerly(C, v, muv, k, lo, hi)
     # Which slip-phase solvers to build (static): with concrete data only the one needed.
     if opts_stiff is None or C.shape[0] == 2 and path != "ode":
         stiff_mode = "explicit"
@@ -255,8 +264,6 @@ def solve(
         stiff_mode = "stiff" if eig[-1] > STIFF_CONDITION * abs(eig[0]) else "explicit"
     else:
         stiff_mode = "both"
-    spec = rule_spec(rule, dtype)
-    lo, hi = (jnp.asarray(b, dtype) for b in rule.bounds)
     return _solve_impl(C, v, muv, spec, lo, hi, opts, opts_stiff, path, throw, stiff_mode)
 
 

@@ -1,0 +1,172 @@
+"""Closed-form phases: stick and resumed-slip directions, reversal, the energetic rules' anchors,
+and the reductions the paper proves for a constant slip direction. Exact: 1e-12 in float64."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaximpact as ji
+from jaximpact._closed_form import blocks, resume_direction, stick_possible
+
+from helpers import random_spd
+
+
+def test_resume_direction_satisfies_condition_3_6():
+    rng = np.random.default_rng(3)
+    Cs = jnp.asarray(np.stack([random_spd(rng) for _ in range(400)]))
+    mus = jnp.asarray(rng.uniform(0.0, 1.0, 400))
+
+    def one(C, mu):
+        bl = blocks(C)
+        possible = stick_possible(bl, mu)
+        theta0 = resume_direction(bl, mu, possible)
+        b = C @ jnp.concatenate([-mu * theta0, jnp.ones(1)])
+        return possible, theta0, b[:2]
+
+    possible, theta0, bt = jax.jit(jax.vmap(one))(Cs, mus)
+    sel = ~np.asarray(possible)
+    assert sel.sum() > 50
+    theta0, bt = np.asarray(theta0)[sel], np.asarray(bt)[sel]
+    lam = np.sum(bt * theta0, axis=1)
+    np.testing.assert_allclose(np.linalg.norm(theta0, axis=1), 1.0, atol=1e-13)
+    assert np.all(lam > 0)  # |V_tau| grows
+    np.testing.assert_allclose(bt, lam[:, None] * theta0, atol=1e-12)  # d theta / dp = 0
+
+
+def test_stick_condition_trap_2():
+    # stick iff |K^-1 c| <= mu; then s = C^-1 n and dV_n/dp = 1/s_n = C_nn - c K^-1 c
+    rng = np.random.default_rng(4)
+    for _ in range(50):
+        C = random_spd(rng)
+        K, c = C[:2, :2], C[:2, 2]
+        r = np.linalg.norm(np.linalg.solve(K, c))
+        s = np.linalg.solve(C, [0, 0, 1.0])
+        bl = blocks(jnp.asarray(C))
+        assert bool(stick_possible(bl, r * 1.001)) and not bool(stick_possible(bl, r * 0.999))
+        assert abs(float(bl.schur) - 1 / s[2]) < 1e-12
+        np.testing.assert_allclose(-np.asarray(bl.kinv_c), s[:2] / s[2], atol=1e-12)
+
+
+def test_planar_slip_reversal():
+    # stick impossible (|c / K| = 0.8 > mu = 0.3) and slip decelerating: V_t passes through 0 and slip
+    # resumes in the opposite direction, theta0 = sign(c).
+    C = jnp.array([[1.0, 0.8], [0.8, 1.0]])
+    v = jnp.array([-0.5, -1.0])
+    mu = 0.3
+    sol = ji.solve(C, v, mu=mu, rule=ji.Poisson(0.9))
+    # phase 1: theta = -1, d = (mu, 1), b = C d = (0.3 + 0.8, 0.24 + 1) -> V_t rises at 1.1
+    assert abs(float(sol.p_stick) - 0.5 / 1.1) < 1e-12
+    assert bool(sol.reversed) and not bool(sol.stuck)
+    assert float(sol.v_plus[0]) > 0  # slip reversed
+    # after reversal d = (-mu, 1): b = (-0.3 + 0.8, -0.24 + 1)
+    p_s = 0.5 / 1.1
+    vn_s = -1.0 + 1.24 * p_s
+    p1 = p_s - vn_s / 0.76
+    assert abs(float(sol.p_compression) - p1) < 1e-12
+    assert abs(float(sol.p_end) - 1.9 * p1) < 1e-12
+
+
+def test_planar_slip_reversal_theta0_is_not_the_previous_direction():
+    C = jnp.array([[1.0, 0.8], [0.8, 1.0]])
+    sol = ji.solve(C, jnp.array([0.0, -1.0]), mu=0.3, rule=ji.Newton(0.5))
+    # no initial slip: slip starts along theta0 = sign(c) = +1 (NOTES trap 4)
+    assert float(sol.v_plus[0]) > 0
+    assert float(sol.p_stick) == 0.0
+
+
+@pytest.mark.parametrize("rule_cls", [ji.Newton, ji.Poisson, ji.Stronge])
+def test_constant_direction_kappa_e_eta_star_coincide(rule_cls):
+    # Section 3.1 / NOTES trap 9: with a constant slip direction kappa = e = eta*; eta differs.
+    C = jnp.array([[3.5, 0.0], [0.0, 1.0]])  # a solid sphere on a plane, per unit mass
+    v = jnp.array([2.0, -1.0])
+    sol = ji.solve(C, v, mu=0.1, rule=rule_cls(0.7))
+    assert not bool(sol.stuck) and np.isnan(float(sol.p_stick))
+    co = sol.coefficients
+    for x in (co.newton, co.poisson, co.stronge):
+        assert abs(float(x) - 0.7) < 1e-12
+    assert abs(float(co.ivanov) - 0.7) > 1e-3
+
+
+def test_ivanov_reduces_to_4_8_for_constant_direction():
+    # (4.8): eta = -(V+, I') / (V-, I'), I' = n - mu theta-
+    C = jnp.array([[2.0, 0.4], [0.4, 1.0]])
+    v = jnp.array([3.0, -1.0])
+    mu = 0.2
+    for eta in (-0.6, 0.0, 0.3, 0.9):
+        sol = ji.solve(C, v, mu=mu, rule=ji.Ivanov(eta))
+        assert np.isnan(float(sol.p_stick))  # slip throughout
+        Ip = jnp.array([-mu, 1.0])
+        eta48 = -float(sol.v_plus @ Ip) / float(v @ Ip)
+        assert abs(eta48 - eta) < 1e-12
+        assert abs(float(sol.coefficients.ivanov) - eta) < 1e-12
+        # T0 on the extended path at alpha0 (4.6)
+        alpha0 = -float(v @ Ip) / float(Ip @ C @ Ip)
+        assert abs(float(sol.p_min_energy) - alpha0) < 1e-12
+
+
+@pytest.mark.parametrize(
+    "rule,anchor",
+    [
+        (ji.Stronge(0.0), "p_compression"),
+        (ji.Ivanov(0.0), "p_min_energy"),
+        (ji.Newton(0.0), "p_compression"),
+        (ji.Poisson(0.0), "p_compression"),
+    ],
+)
+def test_zero_coefficient_ends_at_the_anchor(rule, anchor):
+    # NOTES trap 8: the target is touched, not crossed
+    for C, v, mu in [
+        (jnp.array([[4.0, -3.0], [-3.0, 4.0]]), jnp.array([0.6, -1.0]), 1.0),
+        (jnp.array([[2.0, 0.4], [0.4, 1.0]]), jnp.array([3.0, -1.0]), 0.2),
+    ]:
+        sol = ji.solve(C, v, mu=mu, rule=rule)
+        assert abs(float(sol.p_end) - float(getattr(sol, anchor))) < 1e-14
+
+
+def test_energy_minimum_beyond_end_gives_negative_eta():
+    # NOTES trap 7: grazing slip, Newton ends long before I0: the outcome's eta is negative
+    C = jnp.array([[2.0, 0.4], [0.4, 1.0]])
+    v = jnp.array([3.0, -0.05])
+    sol = ji.solve(C, v, mu=0.2, rule=ji.Newton(0.5))
+    assert float(sol.p_min_energy) > float(sol.p_end)
+    assert float(sol.coefficients.ivanov) < 0
+
+
+def test_stick_exactly_at_end_of_compression_trap_10():
+    C = jnp.array([[4.0, -3.0], [-3.0, 4.0]])
+    v = jnp.array([1.0, -1.0])  # slip stops at p = 1/7 where V_n = -1 + 7/7 = 0
+    for rule in (ji.Newton(0.5), ji.Poisson(0.5), ji.Stronge(0.5), ji.Ivanov(0.5)):
+        sol = ji.solve(C, v, mu=1.0, rule=rule)
+        assert abs(float(sol.p_stick) - 1 / 7) < 1e-15
+        assert abs(float(sol.p_compression) - 1 / 7) < 1e-15
+        # results continuous across the coincidence: nudge v_t both ways
+        lo = ji.solve(C, v.at[0].set(1.0 - 1e-9), mu=1.0, rule=rule)
+        hi = ji.solve(C, v.at[0].set(1.0 + 1e-9), mu=1.0, rule=rule)
+        for s in (lo, hi):
+            np.testing.assert_allclose(s.impulse, sol.impulse, atol=1e-8)
+
+
+def test_frictionless_closed_form():
+    C = jnp.array([[2.0, 0.3, 0.4], [0.3, 1.5, -0.2], [0.4, -0.2, 1.0]])
+    v = jnp.array([0.5, -0.4, -1.0])
+    for e in (0.0, 0.5, 1.0):
+        sol = ji.solve(C, v, mu=None, rule=ji.Newton(e))
+        p1 = 1.0 / 1.0  # V_n = -1 + C_nn p
+        assert abs(float(sol.p_compression) - p1) < 1e-15
+        assert abs(float(sol.p_end) - (1 + e) * p1) < 1e-15
+        # without friction all four definitions coincide (section 4)
+        for x in sol.coefficients.as_dict().values():
+            assert abs(float(x) - e) < 1e-12
+        assert abs(float(sol.energy_change) + 0.5 * (1 - e**2) * p1) < 1e-15
+
+
+def test_vmapped_closed_form_float32():
+    C = jnp.array([[4.0, -3.0], [-3.0, 4.0]], jnp.float32)
+    v = jnp.array([0.6, -1.0], jnp.float32)
+    f = jax.vmap(lambda e: ji.solve(C, v, mu=jnp.float32(1.0), rule=ji.Newton(e)))
+    sol = f(jnp.array([0.8, 0.5], jnp.float32))
+    assert sol.p_end.dtype == jnp.float32
+    eps = np.finfo(np.float32).eps
+    assert abs(float(sol.p_end[0]) - 27 / 35) < 16 * eps
+    assert abs(float(sol.energy_change[0]) - 9 / 175) < 64 * eps

@@ -1,0 +1,161 @@
+"""The integrated 3-D slip phase against an independent high-accuracy integration (scipy DOP853 in
+p = I_n at rtol 1e-12, `helpers.reference_solve`), and against the closed form where the slip
+direction cannot turn. The stated accuracy of the ODE path is 10 x rtol (default rtol 1e-11):
+checked to 1e-9 relative to the impulse, the reference's own error being ~1e-10."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import random_approach, random_spd, reference_solve
+
+import jaximpact as ji
+
+RULES = {"newton": ji.Newton, "poisson": ji.Poisson, "stronge": ji.Stronge, "ivanov": ji.Ivanov}
+KIND = {"newton": 0, "poisson": 1, "stronge": 2, "ivanov": 3}
+
+# Turning slip with stick after a 92-degree turn, and turning slip resumed along theta0 (3.6).
+TURN_90 = (
+    [
+        [1.2487291611631393, 0.034263070910657015, 0.07225348370068749],
+        [0.034263070910657015, 1.7644143782774568, -0.1604705400909782],
+        [0.07225348370068749, -0.1604705400909782, 1.7932033278818253],
+    ],
+    [-0.09284265183486211, 0.5789130905372006, -0.8304316756031935],
+    1.011122281149359,
+)
+RESUME = (
+    [
+        [1.366412345341455, -1.1121727887710569, 0.7080963754178039],
+        [-1.1121727887710569, 2.133483100840789, 0.4238098325746632],
+        [0.7080963754178039, 0.4238098325746632, 2.601571132828549],
+    ],
+    [-0.3242863515539307, -0.06750132891287158, -0.7414503228988529],
+    1.1266569943599634,
+)
+
+
+def _solve_batch(Cs, vs, mus, kinds, coefs):
+    """One compiled solve for all rules: rules as data (RuleSpec)."""
+
+    def one(C, v, mu, kind, k):
+        return ji.solve(C, v, mu=mu, rule=ji.RuleSpec(kind, k), throw=False)
+
+    return jax.vmap(one)(Cs, vs, mus, kinds, coefs)
+
+
+def _cases(n, seed):
+    rng = np.random.default_rng(seed)
+    out = []
+    names = list(RULES)
+    for i in range(n):
+        C = random_spd(rng)
+        v = random_approach(rng)
+        mu = float(rng.uniform(0.1, 1.5))
+        name = names[i % 4]
+        coef = (
+            float(rng.uniform(0.05, 0.95)) if name != "ivanov" else float(rng.uniform(-0.9, 0.95))
+        )
+        out.append((C, v, mu, name, coef))
+    out.append((np.array(TURN_90[0]), np.array(TURN_90[1]), TURN_90[2], "newton", 0.6))
+    out.append((np.array(RESUME[0]), np.array(RESUME[1]), RESUME[2], "ivanov", 0.5))
+    return out
+
+
+def _check_against_reference(cases, tol_rel):
+    Cs = jnp.asarray(np.stack([c[0] for c in cases]))
+    vs = jnp.asarray(np.stack([c[1] for c in cases]))
+    mus = jnp.asarray([c[2] for c in cases])
+    kinds = jnp.asarray([KIND[c[3]] for c in cases])
+    coefs = jnp.asarray([c[4] for c in cases])
+    sol = _solve_batch(Cs, vs, mus, kinds, coefs)
+    assert np.all(np.asarray(sol.ok))
+    assert np.asarray(sol.used_ode).sum() >= len(cases) - 2
+    checked = 0
+    for i, (C, v, mu, name, coef) in enumerate(cases):
+        try:
+            ref = reference_solve(C, v, mu, name, coef)
+        except ValueError:  # the scipy reference's own root bracketing failed: not a library result
+            continue
+        checked += 1
+        scale = np.linalg.norm(ref.impulse)
+        np.testing.assert_allclose(
+            sol.impulse[i], ref.impulse, atol=tol_rel * scale, err_msg=f"case {i} {name}"
+        )
+        # An energetic end is located where E (Ivanov) or W (Stronge) reaches its target: the
+        # error of E or W divides by the slope there, Z or V_n, which vanishes as eta -> 0.
+        vnorm = np.linalg.norm(v)
+        z_end = ref.v_plus[-1] - mu * np.linalg.norm(ref.v_plus[:-1])
+        slope = {"ivanov": z_end, "stronge": ref.v_plus[-1]}.get(name, vnorm)
+        cond_end = vnorm / max(abs(slope), 1e-2 * vnorm)
+        for field, r, c in (
+            ("p_compression", ref.p1, 1.0),
+            ("p_min_energy", ref.p0, 1.0),
+            ("p_end", ref.p_end, cond_end),
+        ):
+            err = abs(float(getattr(sol, field)[i]) - r)
+            assert err <= c * tol_rel * max(abs(r), scale), (i, field)
+        energy_scale = abs(float(v @ v)) * scale
+        assert abs(float(sol.energy_change[i]) - ref.energy_change) <= tol_rel * energy_scale
+        # Kelvin's Delta T (2.5) equals the integral of Z dI_n (2.10) to the integration accuracy
+        assert (
+            abs(float(sol.energy_change[i]) - float(sol.energy_change_integral[i]))
+            <= tol_rel * energy_scale
+        )
+        assert abs(float(sol.normal_work[i]) - ref.normal_work) <= tol_rel * energy_scale
+        if np.isfinite(ref.p_stick):
+            assert abs(float(sol.p_stick[i]) - ref.p_stick) <= 1e-7 * scale
+    assert checked >= 0.95 * len(cases)
+    return sol
+
+
+def test_ode_path_against_reference_50_cases_all_rules():
+    cases = _cases(52, seed=20261213)
+    sol = _check_against_reference(cases, tol_rel=1e-9)
+    # the sample exercises stick, slip to the end, and resumption
+    assert np.asarray(sol.stuck).any() and (~np.asarray(sol.stuck)).any()
+    assert np.asarray(sol.reversed).any()
+
+
+@pytest.mark.slow
+def test_ode_path_against_reference_200_more_cases():
+    _check_against_reference(_cases(200, seed=7), tol_rel=1e-9)
+
+
+def test_turn_by_more_than_90_degrees_then_stick():
+    C, v, mu = (jnp.asarray(x) for x in TURN_90)
+    path = ji.impulse_path(C, v, mu=mu, rule=ji.Newton(0.6), num=400, p_max=0.3)
+    vt = np.asarray(path.velocity[:, :2])
+    ang = np.unwrap(np.arctan2(vt[:, 1], vt[:, 0]))
+    assert abs(ang[-1] - ang[0]) > np.pi / 2
+    sol = path.solution
+    assert bool(sol.used_ode) and bool(sol.stuck)
+    assert np.all(np.isfinite(np.asarray(sol.impulse)))
+
+
+def test_slip_resumption_in_3d():
+    C, v, mu = (jnp.asarray(x) for x in RESUME)
+    sol = ji.solve(C, v, mu=mu, rule=ji.Ivanov(0.5))
+    assert bool(sol.reversed) and not bool(sol.stuck)
+    # after resumption V_tau+ lies along theta0 with (C (n - mu theta0))_tau = lambda theta0
+    vt = np.asarray(sol.v_plus[:2])
+    theta0 = vt / np.linalg.norm(vt)
+    bt = (np.asarray(C) @ np.concatenate([-float(mu) * theta0, [1.0]]))[:2]
+    np.testing.assert_allclose(bt, (bt @ theta0) * theta0, atol=1e-8)
+
+
+def test_ode_equals_closed_form_when_direction_cannot_turn():
+    rng = np.random.default_rng(5)
+    # a sphere-like C (tangentially isotropic, uncoupled) never turns; nor does slip along an
+    # eigen-direction of K with c = 0
+    Cs, vs = [], []
+    for _ in range(6):
+        k = rng.uniform(1.5, 4.0)
+        Cs.append(np.diag([k, k, 1.0]))
+        vs.append(random_approach(rng))
+    for rule in (ji.Newton(0.7), ji.Stronge(0.7), ji.Ivanov(0.4)):
+        for C, v in zip(Cs, vs):
+            a = ji.solve(C, v, mu=0.3, rule=rule)
+            b = ji.solve(C, v, mu=0.3, rule=rule, path="ode")
+            assert not bool(a.used_ode) and bool(b.used_ode)
+            np.testing.assert_allclose(b.impulse, a.impulse, rtol=1e-9, atol=1e-10)
