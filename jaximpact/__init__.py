@@ -54,6 +54,13 @@ from ._solution import (
     status_name as status_name,
 )
 from ._solve import default_tolerances as default_tolerances, solve as solve
+from ._sweep import (
+    REGIMES as REGIMES,
+    SCENES as SCENES,
+    SweepResult as SweepResult,
+    parse_values as parse_values,
+    sweep as sweep,
+)
 from ._trajectory import ImpulsePath as ImpulsePath, impulse_path as impulse_path
 
 __version__ = "0.1.0"

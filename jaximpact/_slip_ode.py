@@ -115,6 +115,15 @@ def _stick(t, y, args, **kwargs):
     return _event_dtype(args["delta"] - safe_norm(V[:2]))
 
 
+def _first_of(t, y, args, **kwargs):
+    """The milestone's condition and the stick condition as one: both rise through 0 at their event,
+    so their maximum rises through 0 at the first of the two. One scalar condition lets the event be
+    located by bisection on the step's bracket, which, unlike Newton's method, cannot leave the step
+    or stall where a condition has a kink or a near-double root (grazing impacts, coefficients near
+    0); and there is no pytree order of conditions to race (diffrax issue 639)."""
+    return jnp.maximum(_target(t, y, args), _stick(t, y, args))
+
+
 def _event_dtype(h):
     # diffrax pads untriggered conditions with a Python 0.0 (float64 when x64 is on): a float32
     # solve in an x64 process needs its condition values in the default float dtype.
@@ -125,10 +134,10 @@ def _stage(y0, a, active, Cn, vn, mu, opts: OdeOptions) -> StageResult:
     dtype = y0.dtype
     args = dict(C=Cn, v=vn, mu=mu, a=a, delta=jnp.asarray(opts.stick_tol, dtype))
     eps = jnp.finfo(dtype).eps
-    root_tol = jnp.maximum(jnp.asarray(opts.rtol, dtype) * 1e-2, 1024 * eps)
+    root_tol = jnp.maximum(jnp.asarray(opts.rtol, dtype) * 1e-2, 16 * eps)
     event = dfx.Event(
-        (_target, _stick),
-        root_finder=optx.Newton(rtol=root_tol, atol=root_tol),
+        _first_of,
+        root_finder=optx.Bisection(rtol=root_tol, atol=root_tol, flip=False),
         direction=True,
     )
     # An inactive stage is a zero-length solve: no steps, y unchanged, no event.
@@ -149,9 +158,10 @@ def _stage(y0, a, active, Cn, vn, mu, opts: OdeOptions) -> StageResult:
         throw=False,
     )
     y = sol.ys[-1]  # pyright: ignore
-    hit_t, hit_s = sol.event_mask  # pyright: ignore
-    hit = active & hit_t
-    stick = active & hit_s & (~hit_t)
+    fired = active & sol.event_mask  # pyright: ignore
+    hit_t = _target(None, y, args) >= _stick(None, y, args)
+    hit = fired & hit_t
+    stick = fired & (~hit_t)
     res = sol.result
     ok = (res == dfx.RESULTS.successful) | (res == dfx.RESULTS.event_occurred)
     failed = jnp.where(ok, 0, jnp.where(res == dfx.RESULTS.max_steps_reached, 1, 2))

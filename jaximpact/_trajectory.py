@@ -61,6 +61,7 @@ def impulse_path(
     rule: AbstractRule,
     num: int = 201,
     p_max: float | None = None,
+    p: Float[ArrayLike, " num"] | None = None,
     **solve_options,
 ) -> ImpulsePath:
     """Sample the impulse path of one contact (not vmappable over `num`; jit with `num` static).
@@ -69,6 +70,8 @@ def impulse_path(
 
     - `C`, `v_minus`, `mu`, `rule`: as for [`jaximpact.solve`][].
     - `num`: the number of samples.
+    - `p`: an explicit increasing grid of normal impulses instead (`num` and `p_max` are then
+      ignored), e.g. geometric towards `p_stick` to resolve the swirl before stick (NOTES trap 11).
     - `p_max`: the largest `p` sampled; default `max(I2, I0)` (the end of the collision, or the
       energy minimum if that comes later), so that the path shows both.
     - `solve_options`: passed to `solve` (`rtol`, `atol`, `solver`, `max_steps`, `path`, ...).
@@ -81,16 +84,18 @@ def impulse_path(
     v = jnp.asarray(v_minus, dtype)
     mu = jnp.asarray(mu, dtype)
     sol = solve(C, v, mu=mu, rule=rule, **solve_options)
-    top = jnp.maximum(sol.p_end, sol.p_min_energy) if p_max is None else jnp.asarray(p_max, dtype)
-    p = jnp.linspace(0.0, 1.0, num, dtype=dtype) * top
+    if p is None:
+        top = (
+            jnp.maximum(sol.p_end, sol.p_min_energy) if p_max is None else jnp.asarray(p_max, dtype)
+        )
+        p = jnp.linspace(0.0, 1.0, num, dtype=dtype) * top
+    else:
+        p = jnp.asarray(p, dtype)
+        top = p[-1]
 
-    bl = blocks(C)
-    d2, _ = after_stick_direction(bl, mu)
-    speed, theta, d1 = initial_slip(v, mu)
-    inf = jnp.asarray(jnp.inf, dtype)
-    start = Point(jnp.zeros(C.shape[0], dtype), jnp.zeros((), dtype), jnp.zeros((), dtype))
-
-    if bool(sol.used_ode) and C.shape[0] == 3:
+    use_ode = bool(sol.used_ode) and C.shape[0] == 3
+    opts = None
+    if use_ode:
         tols = default_tolerances(dtype)
         rtol = solve_options.get("rtol") or tols["rtol"]
         atol = solve_options.get("atol") or tols["atol"]
@@ -102,6 +107,19 @@ def impulse_path(
             stick_tol=stick_threshold(rtol, atol, solve_options.get("stick_tol")),
             adjoint=dfx.RecursiveCheckpointAdjoint(),
         )
+    I, V, Z, dT, W = _sample(C, v, mu, p, top, opts)
+    return ImpulsePath(p, I, V, Z, dT, W, sol)
+
+
+@eqx.filter_jit
+def _sample(C, v, mu, p, top, opts):
+    dtype = C.dtype
+    bl = blocks(C)
+    d2, _ = after_stick_direction(bl, mu)
+    speed, theta, d1 = initial_slip(v, mu)
+    inf = jnp.asarray(jnp.inf, dtype)
+    start = Point(jnp.zeros(C.shape[0], dtype), jnp.zeros((), dtype), jnp.zeros((), dtype))
+    if opts is not None:
         samples, stick_pt = _ode_samples(C, v, mu, p, top, opts)
         ph2 = make_phase(C, v, stick_pt, d2, inf)
         tail = _linear_samples(ph2, jnp.maximum(p - stick_pt.p, 0.0))
@@ -124,12 +142,11 @@ def impulse_path(
         pts = jax.tree_util.tree_map(
             lambda x, y: jnp.where(first.reshape((-1,) + (1,) * (x.ndim - 1)), x, y), a, b
         )
-
     I = pts.I
     V = v + I @ C.T
     Z = V[:, -1] - mu * jax.vmap(safe_norm)(V[:, :-1])
     dT = I @ v + 0.5 * jnp.einsum("ki,ij,kj->k", I, C, I)
-    return ImpulsePath(p, I, V, Z, dT, pts.W, sol)
+    return I, V, Z, dT, pts.W
 
 
 def _ode_samples(C, v, mu, p, top, opts: OdeOptions):

@@ -1,1 +1,10 @@
-"""Matplotlib figures of fits and sweeps (matplotlib is imported lazily: `pip install jaximpact[plot]`)."""
+"""Matplotlib figures of fits and sweeps.
+
+matplotlib is imported only when a figure is drawn (`pip install jaximpact[plot]`).
+"""
+
+from ._plot_sweep import (
+    REGIME_COLORS as REGIME_COLORS,
+    observables_vs_angle as observables_vs_angle,
+    regime_map as regime_map,
+)

@@ -124,13 +124,18 @@ def test_ode_path_against_reference_200_more_cases():
 
 def test_turn_by_more_than_90_degrees_then_stick():
     C, v, mu = (jnp.asarray(x) for x in TURN_90)
-    path = ji.impulse_path(C, v, mu=mu, rule=ji.Newton(0.6), num=400, p_max=0.3)
+    sol = ji.solve(C, v, mu=mu, rule=ji.Newton(0.6))
+    assert bool(sol.used_ode) and bool(sol.stuck)
+    # most of the turn happens in the last 1e-6 of the slip phase (the swirl of NOTES trap 11):
+    # sample geometrically towards the stick point
+    ps = float(sol.p_stick)
+    grid = ps * (1.0 - np.geomspace(1.0, 1e-9, 300))
+    path = ji.impulse_path(C, v, mu=mu, rule=ji.Newton(0.6), p=grid)
     vt = np.asarray(path.velocity[:, :2])
     ang = np.unwrap(np.arctan2(vt[:, 1], vt[:, 0]))
     assert abs(ang[-1] - ang[0]) > np.pi / 2
-    sol = path.solution
-    assert bool(sol.used_ode) and bool(sol.stuck)
     assert np.all(np.isfinite(np.asarray(sol.impulse)))
+    assert np.all(np.diff(np.linalg.norm(vt, axis=1)) < 0)  # slip decelerates to the stick point
 
 
 def test_slip_resumption_in_3d():
