@@ -408,9 +408,9 @@ def _generic_row(g, *, rule_cls, static, solve_options, scene_fn=None, mode="cf"
 
 
 class _Inputs:
-    """The input rows, enumerated lazily: a grid (C order), a table, or a single row of constants.
-
-    `swept` maps names to (values, per-row shape); `consts` maps names to numpy constants."""
+    """The input rows, enumerated lazily: a grid (C order, last axis fastest), a table, or a single
+    row of constants. `swept` names the grid axes or table columns; `consts` maps the constant
+    inputs to numpy values; `shapes` gives every input's per-row shape."""
 
     def __init__(self, *, grid, table, consts, dtype, shapes):
         self.dtype = dtype

@@ -1,0 +1,127 @@
+"""Two processes on 127.0.0.1 (`jax.distributed.initialize`), one CPU device each: both make the same
+`sweep` call; each feeds the rows of its own device (`jax.make_array_from_process_local_data`), and
+both receive the gathered result, identical to the single-process run. This is how a sweep runs on a
+cluster: start the same script on every host (e.g. under SLURM or `mpirun`), call
+`jax.distributed.initialize(...)` first, then `sweep(...)`.
+
+Statuses, regimes, flags and counts are identical to the single-process run; floats agree to a few
+ulp (see `assert_same`)."""
+
+import os
+import socket
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+
+from jaximpact._sweep import sweep
+
+ANGLES = [0.0, 10.0, 30.0, 45.0, 60.0, 75.0, 89.0]
+SPEEDS = [1.0, 3.0]
+MUS = [0.0, 0.12, 0.5]
+
+WORKER = textwrap.dedent(
+    """
+    import sys
+    import jax
+    import numpy as np
+
+    pid, port, out = int(sys.argv[1]), sys.argv[2], sys.argv[3]
+    jax.distributed.initialize(
+        coordinator_address=f"127.0.0.1:{port}", num_processes=2, process_id=pid,
+        initialization_timeout=60,
+    )
+    assert jax.process_count() == 2 and len(jax.devices()) == 2 and len(jax.local_devices()) == 1
+
+    calls = []
+    real = jax.make_array_from_process_local_data
+    def counted(sharding, local_data, global_shape=None):
+        calls.append(np.shape(local_data)[0])
+        return real(sharding, local_data, global_shape)
+    jax.make_array_from_process_local_data = counted
+
+    from jaximpact._sweep import sweep
+    res = sweep(
+        "sphere",
+        grid=GRID,
+        coef=0.8, rules="ivanov", chunk_size=2048,
+    )
+    assert res.info["n_processes"] == 2 and res.info["n_devices"] == 2, res.info
+    assert calls and set(calls) == {1024}, calls  # this process's half of each 2048-row chunk
+    arrays = {k: np.asarray(res[k]) for k in res.outputs if k not in ("status", "regime")}
+    arrays["status"] = res.status_code
+    arrays["regime"] = res.codes("regime")
+    np.savez(out, **arrays)
+    jax.distributed.shutdown()
+    """
+).replace("GRID", repr({"angle_deg": ANGLES, "speed_m_s": SPEEDS, "mu": MUS}))
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_two_processes_match_one(tmp_path):
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env["JAX_ENABLE_X64"] = "1"
+    env["JAX_PLATFORMS"] = "cpu"
+    port = _free_port()
+    outs = [tmp_path / f"p{i}.npz" for i in range(2)]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", WORKER, str(i), str(port), str(outs[i])],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        for i in range(2)
+    ]
+    logs = []
+    try:
+        for p in procs:
+            _, err = p.communicate(timeout=240)
+            logs.append(err)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    for p, err in zip(procs, logs):
+        assert p.returncode == 0, err[-3000:]
+
+    single = sweep(
+        "sphere",
+        grid={"angle_deg": ANGLES, "speed_m_s": SPEEDS, "mu": MUS},
+        coef=0.8,
+        rules="ivanov",
+        chunk_size=64,
+    )
+    assert single.info["n_processes"] == 1
+    first = np.load(outs[0])
+    for path in outs:
+        got = np.load(path)
+        for k in got.files:
+            np.testing.assert_array_equal(got[k], first[k], err_msg=k)  # the same gathered table
+            if k == "status":
+                want = single.status_code
+            elif k == "regime":
+                want = single.codes("regime")
+            else:
+                want = single[k]
+            assert_same(got[k], want, k)
+
+
+def assert_same(got, want, name):
+    """Identical, except that a float may differ in its last bits: XLA compiles a program
+    partitioned over several devices with other fusions than the single-device one, which can
+    round a few derived values (here Stronge's coefficient) differently by 1 ulp."""
+    if got.dtype.kind != "f":
+        np.testing.assert_array_equal(got, want, err_msg=name)
+        return
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(want), err_msg=name)
+    ok = ~np.isnan(want)
+    np.testing.assert_array_max_ulp(got[ok], want[ok], maxulp=4)
