@@ -5,11 +5,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import random_spd
 
 import jaximpact as ji
 from jaximpact._closed_form import blocks, resume_direction, stick_possible
-
-from helpers import random_spd
 
 
 def test_resume_direction_satisfies_condition_3_6():
