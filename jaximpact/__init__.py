@@ -30,6 +30,14 @@ from ._data import (
     load_dataset as load_dataset,
     resolve_dataset as resolve_dataset,
 )
+from ._fit import (
+    Comparison as Comparison,
+    FitResult as FitResult,
+    compare_rules as compare_rules,
+    default_coef_bounds as default_coef_bounds,
+    default_optimizer as default_optimizer,
+    fit as fit,
+)
 from ._observables import (
     OBSERVABLES as OBSERVABLES,
     SphereRebound as SphereRebound,

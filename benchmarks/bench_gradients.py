@@ -1,0 +1,160 @@
+"""Gradient cost: gradient time over forward time, forward and reverse mode, closed form and ODE path.
+
+A loss over a batch, as in fitting: `L(theta) = sum_i |I_i(theta)|^2` (the impulses' squared norms),
+with up to three shared parameters `theta = (mu, e, s)`: the friction coefficient, Newton's
+coefficient and a scale of the approach velocities (`v_i -> s v_i`). Timed, each compiled on its
+own, same rows, same process:
+
+- forward: `L(theta)`;
+- forward mode: `jax.jvp` with one tangent (one parameter) and `jax.jacfwd` (all three);
+- reverse mode: `jax.grad(L)` (all three).
+
+All programs are compiled first, then timed in interleaved rounds (each round times each program
+once), so that a change of the machine's load during the measurement affects all ratios alike.
+
+Closed form: planar contacts. ODE path: 3-D turning contacts at rtol 1e-9 with the default solver;
+forward mode needs `adjoint=diffrax.ForwardMode()` (the default adjoint is reverse-only), so its
+primal is timed too. Ratios are `time(gradient) / time(forward with the default adjoint)`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from _common import Mode, compile_fn, log, pick, planar_contacts, program_stats, turning_contacts
+
+NAME = "gradients"
+RTOL = 1e-9
+
+
+def _loss_fn(kind: str, adjoint=None):
+    import jax
+    import jax.numpy as jnp
+
+    from jaximpact import Newton, solve
+
+    kw = {} if kind == "closed_form" else {"rtol": RTOL}
+    if adjoint is not None:
+        kw["adjoint"] = adjoint
+
+    def loss(theta, C, v):
+        mu, e, s = theta[0], theta[1], theta[2]
+        I = jax.vmap(
+            lambda C, v: solve(C, s * v, mu=mu, rule=Newton(e), throw=False, **kw).impulse
+        )(C, v)
+        return jnp.sum(I * I)
+
+    return loss
+
+
+def _measure(kind: str, C, v, theta, mode: Mode, reps: int, with_jvp: bool) -> dict:
+    import time
+
+    import diffrax as dfx
+    import jax
+    import jax.numpy as jnp
+
+    loss = _loss_fn(kind)
+    loss_f = loss if kind == "closed_form" else _loss_fn(kind, adjoint=dfx.ForwardMode())
+    args = (theta, C, v)  # the rows are arguments, not constants (no constant folding of the batch)
+    progs = {
+        "forward": loss,
+        "reverse_grad_3": jax.grad(loss),
+        "forward_jacfwd_3": jax.jacfwd(loss_f),
+    }
+    if kind != "closed_form" and not mode.quick:
+        progs["forward_forwardmode_adjoint"] = loss_f
+    if with_jvp:
+        tangent = jnp.zeros_like(theta).at[0].set(1.0)
+        progs["forward_jvp_1"] = lambda th, C, v: jax.jvp(
+            lambda x: loss_f(x, C, v), (th,), (tangent,)
+        )
+    compiled, out, outs = {}, {}, {}
+    for k, f in progs.items():
+        c, tc = compile_fn(f, *args)
+        t0 = time.perf_counter()
+        outs[k] = jax.block_until_ready(c(*args))  # warm-up
+        warm = time.perf_counter() - t0
+        number = max(1, int(mode.min_repeat_s / max(warm, 1e-6)))
+        compiled[k] = c
+        out[k] = {
+            "compile_s": tc,
+            "warmup_s": warm,
+            "number": number,
+            "program": program_stats(c),
+            "samples": [],
+        }
+    # interleaved rounds: each round times every program once, so that a change in the machine's load
+    # during the measurement affects all of them alike
+    budget = {"smoke": 2.0, "quick": 20.0, "full": 120.0}[mode.name]
+    per_round = sum(o["warmup_s"] * o["number"] for o in out.values())
+    rounds = max(1, min(reps, int(budget / max(per_round, 1e-9))))
+    for _ in range(rounds):
+        for k, c in compiled.items():
+            n = out[k]["number"]
+            t0 = time.perf_counter()
+            for _ in range(n):
+                r = c(*args)
+            jax.block_until_ready(r)
+            out[k]["samples"].append((time.perf_counter() - t0) / n)
+    for o in out.values():
+        ts = np.asarray(o.pop("samples"))
+        o.update(
+            median_s=float(np.median(ts)),
+            min_s=float(ts.min()),
+            max_s=float(ts.max()),
+            repeats=len(ts),
+        )
+    base = out["forward"]["median_s"]
+    ratios = {k: v_["median_s"] / base for k, v_ in out.items() if k != "forward"}
+    g_rev, g_fwd = np.asarray(outs["reverse_grad_3"]), np.asarray(outs["forward_jacfwd_3"])
+    agree = float(np.max(np.abs(g_rev - g_fwd)) / max(np.max(np.abs(g_rev)), 1e-300))
+    return {
+        "timings": out,
+        "ratios": ratios,
+        "loss": float(outs["forward"]),
+        "grad": g_rev.tolist(),
+        "fwd_rev_rel_diff": agree,
+        "rounds": rounds,
+    }
+
+
+def run(mode: Mode, info: dict, shared: dict) -> dict:
+    import jax.numpy as jnp
+
+    res: dict = {
+        "name": NAME,
+        "loss": "sum_i |I_i|^2",
+        "parameters": ["mu", "e", "s"],
+        "rtol_ode": RTOL,
+    }
+    n_cf = pick(mode, 100, 10_000, 100_000)
+    n_ode = pick(mode, 8, 1000, 10_000)
+    reps = pick(mode, 2, 5, 7)
+
+    C, v, _, _ = planar_contacts(n_cf, seed=5)
+    theta = jnp.asarray([0.4, 0.6, 1.0])
+    r = _measure(
+        "closed_form", jnp.asarray(C), jnp.asarray(v), theta, mode, reps, with_jvp=not mode.smoke
+    )
+    res["closed_form"] = {"n": n_cf, "dtype": "float64", **r}
+    log(
+        f"gradients closed form N={n_cf}: "
+        + ", ".join(f"{k} {x:.2f}" for k, x in r["ratios"].items())
+    )
+
+    if mode.smoke:
+        res["ode"] = None  # a reverse-mode diffrax compilation alone exceeds the smoke budget
+        return res
+    C, v, _, _ = turning_contacts(n_ode, seed=6)
+    r = _measure(
+        "ode",
+        jnp.asarray(C),
+        jnp.asarray(v),
+        theta,
+        mode,
+        pick(mode, 2, 3, 5),
+        with_jvp=not mode.quick,
+    )
+    res["ode"] = {"n": n_ode, "dtype": "float64", **r}
+    log(f"gradients ODE N={n_ode}: " + ", ".join(f"{k} {x:.2f}" for k, x in r["ratios"].items()))
+    return res

@@ -1,0 +1,240 @@
+"""Throughput against batch size for the closed-form paths, with the machine's streaming-bandwidth limit.
+
+- Planar contact (2x2 `C`, Newton's rule): `jit(vmap(solve(...).impulse))`.
+- Sphere on a plane (planar spin): `jit(vmap(sphere_rebound(...)))`, keeping the five observables.
+- For comparison in the same run: the same planar formulas written by hand in `jax.numpy` on
+  structure-of-arrays columns (`planar_soa`, what the closed form costs without `solve`'s generality)
+  and in numpy (`bench_baselines.planar_numpy`).
+- Bandwidth: `a + b` on arrays of 256 MB (bytes = 3 x size) with numpy into a preallocated output and
+  with `jax.jit` into a donated buffer; the limit for a path is (bytes in + bytes out per impact) /
+  bandwidth. Fresh-output `jnp` addition (which pays for first-touch page faults) is recorded too.
+- The 3-D ODE path's throughput (float64 and float32) is measured in `bench_batch_tail` and drawn on
+  the same figure.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from _common import (
+    SPHERE,
+    Mode,
+    bench_jit,
+    block,
+    log,
+    pick,
+    planar_contacts,
+    sphere_inputs,
+    time_call,
+)
+
+NAME = "throughput"
+
+# values per impact moved in and out (the dtype's itemsize each)
+BYTES_VALUES = {
+    "planar": {"in": 4 + 2 + 1 + 1, "out": 2},  # C 2x2, v, mu, e -> impulse
+    "sphere": {"in": 5, "out": 5},  # angle, speed, mu, e, spin -> 5 observables
+    "planar_soa": {"in": 7, "out": 2},  # K, c, cnn, vt, vn, mu, e -> I_t, I_n
+    "ode3d": {"in": 9 + 3 + 1 + 1, "out": 3},  # C 3x3, v, mu, e -> impulse
+}
+
+
+def measure_bandwidth(mode: Mode) -> dict:
+    import time
+
+    import jax
+    import jax.numpy as jnp
+
+    n = pick(mode, 2**22, 2**25, 2**25)  # 32 MB / 256 MB of float64 per array
+    a = np.full(n, 1.0)
+    b = np.full(n, 2.0)
+    out = np.empty(n)
+    nbytes = 3 * a.nbytes
+    reps = pick(mode, 3, 7, 11)
+
+    def med(call):
+        call()
+        ts = []
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            call()
+            ts.append(time.perf_counter() - t0)
+        return float(np.median(ts)), float(np.max(ts) - np.min(ts))
+
+    t_np, s_np = med(lambda: np.add(a, b, out=out))
+    t_cp, _ = med(lambda: np.copyto(out, a))
+    ja, jb = jnp.asarray(a), jnp.asarray(b)
+    add = jax.jit(lambda x, y: x + y)
+    t_fresh, _ = med(lambda: block(add(ja, jb)))
+    add_d = jax.jit(lambda x, y: x + y, donate_argnums=0)
+    buf = [jnp.asarray(a)]
+
+    def donated():
+        buf[0] = add_d(buf[0], jb)
+        buf[0].block_until_ready()
+
+    t_jd, s_jd = med(donated)
+    res = {
+        "array_mb": a.nbytes / 1e6,
+        "numpy_add_gb_s": nbytes / t_np / 1e9,
+        "numpy_copy_gb_s": 2 * a.nbytes / t_cp / 1e9,
+        "jnp_add_donated_gb_s": nbytes / t_jd / 1e9,
+        "jnp_add_fresh_output_gb_s": nbytes / t_fresh / 1e9,
+    }
+    # The limit: the best streaming rate measured (the machine, not one library's allocator).
+    res["limit_gb_s"] = max(res["numpy_add_gb_s"], res["jnp_add_donated_gb_s"])
+    return res
+
+
+def planar_soa(K, c, cnn, vt, vn, mu, e):
+    """The planar Newton closed form in jax.numpy on columns (`bench_baselines.planar_numpy`)."""
+    import jax.numpy as jnp
+
+    th = jnp.sign(vt)
+    d1t = -mu * th
+    b1t = K * d1t + c
+    b1n = c * d1t + cnn
+    rate = b1t * th
+    decel = (th != 0) & (rate < 0)
+    L1 = jnp.where(
+        th == 0, 0.0, jnp.where(decel, jnp.abs(vt) / jnp.where(decel, -rate, 1.0), jnp.inf)
+    )
+    target = (1.0 + e) * -vn
+    p_a = target / b1n
+    in1 = (b1n > 0) & (p_a <= L1)
+    d2t = jnp.where(jnp.abs(c) <= mu * K, -c / K, -mu * jnp.sign(c))
+    b2n = c * d2t + cnn
+    L1f = jnp.where(jnp.isfinite(L1), L1, 0.0)
+    vn1 = vn + b1n * L1f
+    x = jnp.maximum(-e * vn - vn1, 0.0) / b2n
+    p2 = jnp.where(in1, p_a, L1f + x)
+    It = jnp.where(in1, d1t * p_a, d1t * L1f + d2t * x)
+    return It, p2
+
+
+def _sizes_for(mode: Mode, path: str, sizes: list) -> list:
+    """In quick mode the full N sweep for `solve` (planar), fewer sizes for the comparisons."""
+    if not mode.quick or path == "planar":
+        return sizes
+    keep = {"sphere": (10**3, 10**4, 10**6, 10**7)}.get(path, (10**4, 10**6, 10**7))
+    return [n for n in sizes if n in keep]
+
+
+def _entry_ops(hlo: str) -> dict:
+    from _common import entry_ops
+
+    return entry_ops(hlo)
+
+
+def _cost(compiled) -> dict:
+    try:
+        ca = compiled.cost_analysis()
+        if isinstance(ca, (list, tuple)):
+            ca = ca[0]
+        return {
+            "flops": float(ca.get("flops", np.nan)),
+            "transcendentals": float(ca.get("transcendentals", np.nan)),
+            "bytes_accessed": float(ca.get("bytes accessed", np.nan)),
+        }
+    except Exception:
+        return {}
+
+
+def run(mode: Mode, info: dict, shared: dict) -> dict:
+    import jax
+    import jax.numpy as jnp
+    from bench_baselines import planar_numpy
+
+    from jaximpact import Newton, solve, sphere_rebound
+
+    log("throughput: bandwidth")
+    bw = measure_bandwidth(mode)
+    log(
+        f"  numpy add {bw['numpy_add_gb_s']:.1f} GB/s, jnp donated {bw['jnp_add_donated_gb_s']:.1f} "
+        f"GB/s, jnp fresh output {bw['jnp_add_fresh_output_gb_s']:.1f} GB/s"
+    )
+    sizes = pick(mode, [10**3], [10**3, 10**4, 10**5, 10**6, 10**7], [10**k for k in range(3, 8)])
+    res: dict = {"name": NAME, "bandwidth": bw, "bytes_values": BYTES_VALUES, "series": []}
+
+    def planar(C, v, mu, e):
+        return solve(C, v, mu=mu, rule=Newton(e), throw=False).impulse
+
+    def sphere(a, s, mu, e, w):
+        r = sphere_rebound(a, s, mu=mu, rule=Newton(e), spin=w, throw=False, **SPHERE)
+        return (
+            r.normal_cor,
+            r.tangential_cor,
+            r.loss_coefficient,
+            r.rebound_spin_rad_s,
+            r.rebound_angle_deg,
+        )
+
+    # library calls (LAPACK and the like) inside the compiled planar program: they do not fuse
+    import re
+
+    small = tuple(jnp.asarray(x[:64]) for x in planar_contacts(64, seed=3))
+    hlo = jax.jit(jax.vmap(planar)).lower(*small).compile().as_text()
+    res["hlo_custom_calls"] = sorted(set(re.findall(r'custom_call_target="([^"]+)"', hlo)))
+    res["hlo_entry_ops"] = _entry_ops(hlo)
+    soa_small = tuple(
+        jnp.asarray(x)
+        for x in (
+            small[0][:, 0, 0],
+            small[0][:, 0, 1],
+            small[0][:, 1, 1],
+            small[1][:, 0],
+            small[1][:, 1],
+            small[2],
+            small[3],
+        )
+    )
+    res["hlo_entry_ops_soa"] = _entry_ops(jax.jit(planar_soa).lower(*soa_small).compile().as_text())
+
+    for dtype in pick(mode, ("float64",), ("float64", "float32"), ("float64", "float32")):
+        dt = np.dtype(dtype)
+        nmax = max(sizes)
+        Cp, vp, mup, ep = planar_contacts(nmax, seed=3, dtype=dt)
+        sph = sphere_inputs(nmax, seed=4, dtype=dt)
+        for path in ("planar", "sphere", "planar_soa", "numpy"):
+            series = {"path": path, "dtype": dtype, "points": []}
+            if path == "numpy" and dtype == "float32":
+                continue
+            for n in _sizes_for(mode, path, sizes):
+                reps = pick(mode, 2, 2 if n >= 10**7 else 5, 3 if n >= 10**7 else 7)
+                if path == "planar":
+                    args = tuple(jnp.asarray(x[:n]) for x in (Cp, vp, mup, ep))
+                    t, _ = bench_jit(jax.vmap(planar), args, mode, repeats=reps)
+                elif path == "sphere":
+                    args = tuple(jnp.asarray(x[:n]) for x in sph)
+                    t, _ = bench_jit(jax.vmap(sphere), args, mode, repeats=reps)
+                elif path == "planar_soa":
+                    cols = (
+                        Cp[:n, 0, 0],
+                        Cp[:n, 0, 1],
+                        Cp[:n, 1, 1],
+                        vp[:n, 0],
+                        vp[:n, 1],
+                        mup[:n],
+                        ep[:n],
+                    )
+                    args = tuple(jnp.asarray(x) for x in cols)
+                    t, _ = bench_jit(planar_soa, args, mode, repeats=reps)
+                else:
+                    a = (Cp[:n], vp[:n], mup[:n], ep[:n])
+                    t = time_call(lambda: planar_numpy(*a), mode, repeats=reps)  # noqa: B023
+                    t.pop("output")
+                pt = {"n": n, "impacts_per_s": n / t["median_s"], "timing": t}
+                if path != "numpy" and (n == 10**6 or n == max(sizes) < 10**6):
+                    # XLA's own count of the work, for the compute- or bandwidth-bound question
+                    fn = {
+                        "planar": jax.vmap(planar),
+                        "sphere": jax.vmap(sphere),
+                        "planar_soa": planar_soa,
+                    }[path]
+                    pt["cost_analysis"] = _cost(jax.jit(fn).lower(*args).compile())
+                series["points"].append(pt)
+                log(f"  {dtype} {path} N={n:.0e}: {pt['impacts_per_s'] / 1e6:.2f} M/s")
+            bv = BYTES_VALUES.get(path if path != "numpy" else "planar_soa")
+            series["bytes_per_impact"] = (bv["in"] + bv["out"]) * dt.itemsize
+            series["limit_impacts_per_s"] = bw["limit_gb_s"] * 1e9 / series["bytes_per_impact"]
+            res["series"].append(series)
+    return res

@@ -1,0 +1,1403 @@
+"""Figures and `README.md` from the JSON results (`python benchmarks/run.py --report` re-runs only this).
+
+Everything in the README below the preamble is generated from `results/<platform>/*.json`; the
+preamble and the fixed explanations are in `PREAMBLE` and the `_why_*` functions here.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+from _common import load_json, save_json, short_machine
+
+PREAMBLE = """\
+# Benchmarks
+
+What accuracy costs in time, throughput against the machine's limit and against what users write
+today, and what gradients cost. **This file is generated** by `python benchmarks/run.py` from
+`results/<platform>/*.json` (edit the template in `benchmarks/report.py`, never this file).
+
+```
+python benchmarks/run.py --quick    # the numbers below; the harness budget is 5 minutes on 2 cores
+python benchmarks/run.py            # full sizes
+python benchmarks/run.py --report   # regenerate this README and the figures from the JSON only
+```
+
+Method. Every timed function is compiled ahead of time (`jax.jit(f).lower(...).compile()`), so compile
+time is reported on its own; it is then called once to warm up and timed over several repeats with
+`block_until_ready`; tables give the median (spread in the JSON: min, max, IQR, repeats). Ratios are
+formed only between numbers measured in the same process run. Inputs are device arrays created
+before timing. float64 unless stated (`jax_enable_x64` is switched on by the harness, float32 runs use
+float32 inputs). JAX picks the device; CPU and GPU results are stored and tabulated separately.
+The machine is recorded in every JSON file and stamped on every figure; the load average at the start
+and end of each benchmark is recorded too (this 2-core machine is shared: a load above 2 means other
+processes competed for the cores, which inflates times but not step counts).
+"""
+
+
+def _fmt(x, digits=3):
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "-"
+    if isinstance(x, (int, np.integer)):
+        return f"{x:,}"
+    ax = abs(x)
+    if ax != 0 and (ax >= 1e5 or ax < 1e-3):
+        return f"{x:.{digits - 1}e}"
+    return f"{x:.{digits}g}"
+
+
+def _rate(x):
+    if x is None:
+        return "-"
+    if x >= 1e6:
+        return f"{x / 1e6:.3g} M/s"
+    if x >= 1e3:
+        return f"{x / 1e3:.3g} k/s"
+    return f"{x:.3g} /s"
+
+
+def _table(header, rows):
+    out = ["| " + " | ".join(header) + " |", "|" + "|".join(" --- " for _ in header) + "|"]
+    out += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def _load(out: Path, plat: str) -> dict:
+    d = {}
+    for p in sorted((out / "results" / plat).glob("*.json")):
+        j = load_json(p)
+        if j is not None:
+            d[p.stem] = j
+    return d
+
+
+# --------------------------------------------------------------------------------------------------
+# Figures
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def fig_work_precision(R: dict, path: Path, info: dict):
+    wp = R.get("work_precision")
+    if not wp or "curves" not in wp:
+        return None
+    plt = _plt()
+    from _common import stamp
+
+    panels = [
+        ("float64", "batch"),
+        ("float64", "single"),
+        ("float32", "batch"),
+        ("float32", "single"),
+    ]
+    present = [p for p in panels if any((c["dtype"], c["kind"]) == p for c in wp["curves"])]
+    ncol = 2
+    nrow = math.ceil(len(present) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(11, 4.3 * nrow), squeeze=False)
+    colors = {"Tsit5": "C0", "Dopri5": "C1", "Dopri8": "C2"}
+    bl = R.get("baselines", {}).get("ode3d") if R.get("baselines") else None
+    for ax, (dt, kind) in zip(axes.flat, present):
+        for c in wp["curves"]:
+            if (c["dtype"], c["kind"]) != (dt, kind):
+                continue
+            pts = [p for p in c["points"] if p["max_rel_err"] is not None]
+            x = [p["s_per_impact"] for p in pts]
+            y = [max(p["max_rel_err"], 1e-17) for p in pts]
+            ax.loglog(x, y, "o-", color=colors.get(c["solver"]), label=c["solver"])
+            for p, xi, yi in zip(pts, x, y):
+                ax.annotate(
+                    f"{p['rtol']:.0e}".replace("e-0", "e-"),
+                    (xi, yi),
+                    fontsize=6,
+                    xytext=(3, 3),
+                    textcoords="offset points",
+                )
+        if dt == "float64" and bl:
+            for j, (m, s) in enumerate(bl["scipy"].items()):
+                ax.loglog([s["s_per_impact"]], [s["max_rel_err"]], "kx", ms=8)
+                ax.annotate(
+                    f"scipy {m} loop, rtol 1e-9",
+                    (s["s_per_impact"], s["max_rel_err"]),
+                    fontsize=6,
+                    xytext=(4, 8 if j == 0 else -12),
+                    textcoords="offset points",
+                    ha="left",
+                )
+        n = wp["n_batch"] if kind == "batch" else 1
+        ax.set_title(
+            f"{dt}, {'vmapped batch of N = ' + format(n, ',') if kind == 'batch' else 'one impact per call (jit)'}",
+            fontsize=9,
+        )
+        ax.set_xlabel("time per impact [s]")
+        ax.set_ylabel(f"max relative impulse error ({wp['n_reference_rows']} rows)")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=7)
+    for ax in list(axes.flat)[len(present) :]:
+        ax.axis("off")
+    fig.suptitle(
+        "Work-precision, 3-D slip whose direction turns (Newton's rule); labels: rtol", fontsize=10
+    )
+    stamp(
+        fig,
+        info,
+        f"reference: independent scipy DOP853 at rtol 1e-13; atol = rtol/100; N = {wp['n_batch']:,} (batch)",
+    )
+    fig.tight_layout(rect=(0, 0.04, 1, 0.97))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def fig_throughput(R: dict, path: Path, info: dict):
+    tp = R.get("throughput")
+    if not tp or "series" not in tp:
+        return None
+    plt = _plt()
+    from _common import stamp
+
+    fig, ax = plt.subplots(figsize=(9, 5.6))
+    style = {
+        ("planar", "float64"): ("C0", "-o", "planar solve, float64"),
+        ("planar", "float32"): ("C0", "--o", "planar solve, float32"),
+        ("sphere", "float64"): ("C1", "-s", "sphere_rebound, float64"),
+        ("sphere", "float32"): ("C1", "--s", "sphere_rebound, float32"),
+        ("planar_soa", "float64"): ("C4", "-^", "hand-written jnp planar kernel (SoA), float64"),
+        ("planar_soa", "float32"): ("C4", "--^", "hand-written jnp planar kernel (SoA), float32"),
+        ("numpy", "float64"): ("C7", "-d", "numpy vectorised planar, float64"),
+    }
+    for s in tp["series"]:
+        key = (s["path"], s["dtype"])
+        if key not in style:
+            continue
+        col, ls, lab = style[key]
+        ax.loglog(
+            [p["n"] for p in s["points"]],
+            [p["impacts_per_s"] for p in s["points"]],
+            ls,
+            color=col,
+            label=lab,
+            ms=4,
+        )
+    for s in tp["series"]:
+        if s["path"] == "planar":
+            ls = "-" if s["dtype"] == "float64" else "--"
+            ax.axhline(s["limit_impacts_per_s"], color="C3", ls=ls, lw=1)
+            ax.text(
+                ax.get_xlim()[0] if False else 1.1e3,
+                s["limit_impacts_per_s"] * 1.08,
+                f"bandwidth limit, planar {s['dtype']} ({s['bytes_per_impact']} B/impact at "
+                f"{tp['bandwidth']['limit_gb_s']:.1f} GB/s)",
+                color="C3",
+                fontsize=7,
+            )
+    bt = R.get("batch_tail")
+    if bt and "plain" in bt:
+        ax.loglog(
+            [p["n"] for p in bt["plain"]],
+            [p["impacts_per_s"] for p in bt["plain"]],
+            "-D",
+            color="C2",
+            label=f"3-D ODE path, float64, {bt['solver']} rtol {bt['rtol']:g} (one vmap)",
+            ms=4,
+        )
+        for k, r in bt.get("remedies", {}).items():
+            ax.loglog([r["n"]], [r["impacts_per_s"]], "*", color="C2", ms=10)
+            ax.annotate(
+                k.replace("_", " + "),
+                (r["n"], r["impacts_per_s"]),
+                fontsize=7,
+                xytext=(5, 0),
+                textcoords="offset points",
+            )
+        f32 = bt.get("float32")
+        if f32:
+            ax.loglog(
+                [f32["n"]],
+                [f32["impacts_per_s"]],
+                "D",
+                mfc="none",
+                color="C2",
+                label=f"3-D ODE path, float32, {f32['solver']} rtol {f32['rtol']:g}",
+            )
+    ax.axhline(40e6, color="k", ls=":", lw=1)
+    ax.text(1.1e3, 40e6 * 0.8, "target 40 M/s (closed form)", fontsize=7, va="top")
+    ax.axhline(1e5, color="k", ls=":", lw=1)
+    ax.text(1.1e3, 1e5 * 0.8, "target 100 k/s (ODE path)", fontsize=7, va="top")
+    ax.set_xlabel("N (impacts per call)")
+    ax.set_ylabel("impacts per second")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    ax.set_title("Throughput against batch size", fontsize=10)
+    stamp(fig, info, "dtype per curve; N on the x axis")
+    fig.tight_layout(rect=(0, 0.04, 1, 1))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def fig_batch_tail(R: dict, path: Path, info: dict):
+    bt = R.get("batch_tail")
+    if not bt or "plain" not in bt:
+        return None
+    plt = _plt()
+    from _common import stamp
+
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+    n = [p["n"] for p in bt["plain"]]
+    a1.loglog(n, [p["steps_mean"] for p in bt["plain"]], "-o", label="mean steps")
+    a1.loglog(n, [p["steps_p99"] for p in bt["plain"]], "-s", label="99th percentile")
+    a1.loglog(n, [p["steps_max"] for p in bt["plain"]], "-^", label="max steps (sets the cost)")
+    a1.set_xlabel("N")
+    a1.set_ylabel("integrator steps per impact (all slip-phase solves)")
+    a1.legend(fontsize=7)
+    a1.grid(True, which="both", alpha=0.3)
+    a2.loglog(n, [p["s_per_impact"] for p in bt["plain"]], "-o", label="one vmap over N")
+    for k, r in bt.get("remedies", {}).items():
+        a2.loglog([r["n"]], [r["s_per_impact"]], "*", ms=10, label=f"{k} ({r['speedup']:.2f}x)")
+    a2.set_xlabel("N")
+    a2.set_ylabel("time per impact [s]")
+    a2.legend(fontsize=7)
+    a2.grid(True, which="both", alpha=0.3)
+    fig.suptitle(
+        f"Batch tail: 3-D ODE path, {bt['solver']}, rtol {bt['rtol']:g}, float64", fontsize=10
+    )
+    stamp(fig, info, "float64")
+    fig.tight_layout(rect=(0, 0.05, 1, 0.95))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# --------------------------------------------------------------------------------------------------
+# Targets
+
+
+def _find(series, path, dtype):
+    for s in series:
+        if s["path"] == path and s["dtype"] == dtype:
+            return s
+    return None
+
+
+def _point(s, n):
+    if not s:
+        return None
+    for p in s["points"]:
+        if p["n"] == n:
+            return p
+    return None
+
+
+def targets(R: dict) -> list[dict]:
+    T = []
+
+    def add(name, measured, goal, ok, by, note=""):
+        T.append(
+            {"target": name, "measured": measured, "goal": goal, "met": ok, "by": by, "note": note}
+        )
+
+    tp = R.get("throughput")
+    if tp and "series" in tp:
+        n = max(p["n"] for p in tp["series"][0]["points"])
+        n6 = 10**6 if n >= 10**6 else n
+        s = _find(tp["series"], "planar", "float64")
+        p = _point(s, n6)
+        if p:
+            r = p["impacts_per_s"]
+            add(
+                f"closed form (planar solve) >= 40 M impacts/s at N = {n6:.0e}",
+                _rate(r),
+                "40 M/s",
+                r >= 40e6,
+                f"{r / 40e6:.2f}x the target" if r >= 40e6 else f"missed by {40e6 / r:.1f}x",
+            )
+            lim = s["limit_impacts_per_s"]
+            add(
+                "closed form within 3x of the bandwidth limit",
+                f"{lim / r:.1f}x below ({_rate(lim)} limit)",
+                "<= 3x",
+                lim / r <= 3,
+                "met" if lim / r <= 3 else f"missed by {lim / r / 3:.1f}x",
+            )
+        s = _find(tp["series"], "sphere", "float64")
+        p = _point(s, n6)
+        if p:
+            r = p["impacts_per_s"]
+            add(
+                f"closed form (sphere_rebound) >= 40 M impacts/s at N = {n6:.0e}",
+                _rate(r),
+                "40 M/s",
+                r >= 40e6,
+                f"{r / 40e6:.2f}x the target" if r >= 40e6 else f"missed by {40e6 / r:.1f}x",
+            )
+    bt = R.get("batch_tail")
+    if bt and "plain" in bt:
+        big = [p for p in bt["plain"] if p["n"] >= 10_000]
+        if big:
+            p = big[-1]
+            r = p["impacts_per_s"]
+            add(
+                f"3-D ODE path, rtol 1e-9, >= 100 k impacts/s at N = {p['n']:,} (one vmap)",
+                _rate(r),
+                "100 k/s",
+                r >= 1e5,
+                "met" if r >= 1e5 else f"missed by {1e5 / r:.0f}x",
+            )
+            best = max(
+                bt.get("remedies", {}).items(), key=lambda kv: kv[1]["impacts_per_s"], default=None
+            )
+            if best:
+                r2 = best[1]["impacts_per_s"]
+                add(
+                    f"3-D ODE path, rtol 1e-9, >= 100 k impacts/s at N = {p['n']:,} (best remedy: {best[0]})",
+                    _rate(r2),
+                    "100 k/s",
+                    r2 >= 1e5,
+                    "met" if r2 >= 1e5 else f"missed by {1e5 / r2:.0f}x",
+                )
+    bl = R.get("baselines")
+    if bl and "ode3d" in bl:
+        o = bl["ode3d"]
+        sp = o["speedup_vs_scipy_dop853"]
+        add(
+            f"3-D ODE path >= 100x the scipy loop per impact (rtol {o['rtol']:g}, N = {o['n_batch']:,})",
+            f"{sp:.0f}x (errors: jaximpact {_fmt(o['jaximpact']['max_rel_err'])}, scipy DOP853 {_fmt(o['scipy']['DOP853']['max_rel_err'])})",
+            ">= 100x",
+            sp >= 100,
+            "met" if sp >= 100 else f"missed by {100 / sp:.1f}x",
+        )
+        e = o["jaximpact"]["max_rel_err"]
+        add(
+            f"3-D ODE path error within 10 x rtol of the reference (rtol {o['rtol']:g})",
+            _fmt(e),
+            f"<= {10 * o['rtol']:g}",
+            e is not None and e <= 10 * o["rtol"],
+            "met"
+            if e is not None and e <= 10 * o["rtol"]
+            else f"missed by {e / (10 * o['rtol']):.1f}x",
+        )
+    gr = R.get("gradients")
+    if gr:
+        for kind in ("closed_form", "ode"):
+            g = gr.get(kind)
+            if not g:
+                continue
+            f = g["ratios"].get("forward_jacfwd_3")
+            rv = g["ratios"].get("reverse_grad_3")
+            label = "closed form" if kind == "closed_form" else "ODE path"
+            if f is not None:
+                add(
+                    f"gradient / forward, forward mode, 3 parameters, {label}",
+                    f"{f:.2f}",
+                    "<= 2",
+                    f <= 2,
+                    "met" if f <= 2 else f"missed by {f / 2:.2f}x",
+                )
+            if rv is not None:
+                add(
+                    f"gradient / forward, reverse mode, {label}",
+                    f"{rv:.2f}",
+                    "<= 4",
+                    rv <= 4,
+                    "met" if rv <= 4 else f"missed by {rv / 4:.2f}x",
+                )
+    return T
+
+
+# --------------------------------------------------------------------------------------------------
+# README sections
+
+
+def _sec_work_precision(R, figs):
+    wp = R.get("work_precision")
+    if not wp or "curves" not in wp:
+        return "## Work-precision\n\nNot measured in this run." + _err(wp)
+    ref = wp["reference"]
+    lines = ["## Work-precision", ""]
+    if figs.get("wp"):
+        lines += [f"![work-precision]({figs['wp']})", ""]
+    lines += [
+        f"3-D contacts whose slip direction turns (random SPD `C`, tangential approach velocity), Newton's "
+        f"rule, N = {wp['n_batch']:,} per batch; error = max over the first {wp['n_reference_rows']} rows of "
+        f"`|I - I_ref| / |I_ref|` against `tests/helpers.reference_solve` at rtol 1e-13, stick threshold "
+        f"1e-12 ({ref['s_per_impact'] * 1e3:.0f} ms per impact). Reference converged: a second reference at "
+        f"rtol 1e-12 / threshold 1e-11 differs on the first {ref.get('convergence_rows', '?')} rows by at most "
+        f"{_fmt(ref['convergence_max_rel_diff'])} "
+        f"(median {_fmt(ref['convergence_median_rel_diff'])}). atol = rtol / 100, stick threshold `solve`'s "
+        f"default (10 rtol)."
+        + (
+            f" Rows skipped because the reference took longer than {ref['time_limit_s']:g} s (close to the stick "
+            f"boundary its integration in `p` is stiff): {', '.join(str(i) for i in ref['skipped_rows'])}; they stay in the "
+            f"timed batch."
+            if ref.get("skipped_rows")
+            else ""
+        ),
+        "",
+    ]
+    tc = wp.get("traced_check")
+    if tc:
+        lines += [
+            f"All tolerances of one (solver, dtype, shape) share one compiled program (tolerances traced). "
+            f"Check: {tc['solver']} at rtol {tc['rtol']:g} through the traced program is "
+            f"{'bit-identical to' if tc['identical'] else '**not** identical to'} `solve(rtol={tc['rtol']:g})` "
+            f"compiled on its own ({_rate(tc['traced_impacts_per_s'])} traced, {_rate(tc['public_impacts_per_s'])} "
+            f"fixed).",
+            "",
+        ]
+    rows = []
+    slower = []
+    for c in wp["curves"]:
+        prev = None
+        for p in sorted(c["points"], key=lambda p: -p["rtol"]):
+            note = ""
+            if (
+                prev is not None
+                and p["s_per_impact"] * 1.2 < prev["s_per_impact"]
+                and prev["steps_max"] >= p["steps_max"]
+            ):
+                note = f"looser rtol {prev['rtol']:g} was {prev['s_per_impact'] / p['s_per_impact']:.1f}x slower"
+                slower.append((c, prev, p))
+            rows.append(
+                [
+                    c["dtype"],
+                    c["kind"],
+                    c["solver"],
+                    f"{p['rtol']:.0e}",
+                    _fmt(p["max_rel_err"]),
+                    _fmt(p["median_rel_err"]),
+                    f"{p['s_per_impact'] * 1e6:.3g}",
+                    _rate(p["impacts_per_s"]),
+                    f"{p['steps_mean']:.1f}",
+                    f"{p.get('steps_p99', float('nan')):.0f}" if "steps_p99" in p else "-",
+                    p["steps_max"],
+                    f"{p['failed_fraction']:.2%}" if "failed_fraction" in p else "-",
+                    note,
+                ]
+            )
+            prev = p
+    lines.append(
+        _table(
+            [
+                "dtype",
+                "calls",
+                "solver",
+                "rtol",
+                "max err",
+                "median err",
+                "us / impact",
+                "impacts/s",
+                "mean steps",
+                "p99",
+                "max steps",
+                "failed",
+                "note",
+            ],
+            rows,
+        )
+    )
+    lines.append("")
+    comp = ", ".join(
+        f"{c['solver']} {c['dtype']} {c['kind']} {c['compile_s']:.0f} s" for c in wp["curves"]
+    )
+    lines += [f"Compile time (trace + XLA, one program per row group): {comp}.", ""]
+    if slower:
+        lines += [
+            "**Looser tolerances that were slower than tighter ones** (the chattering/stiffness signature; see "
+            "*Why targets are missed*): "
+            + "; ".join(
+                f"{c['solver']} {c['dtype']} {c['kind']}: rtol {a['rtol']:g} {a['s_per_impact'] * 1e6:.3g} us vs rtol {b['rtol']:g} {b['s_per_impact'] * 1e6:.3g} us (max steps {a['steps_max']} vs {b['steps_max']})"
+                for c, a, b in slower
+            )
+            + ".",
+            "",
+        ]
+    return "\n".join(lines)
+
+
+def _ops_txt(tp):
+    ops = tp.get("hlo_entry_ops")
+    if not ops:
+        return ""
+    soa = tp.get("hlo_entry_ops_soa") or {}
+    txt = (
+        ". Its compiled program is "
+        + ", ".join(f"{v} top-level `{k}`" for k, v in sorted(ops.items(), key=lambda kv: -kv[1]))
+        + " (each writes an N-row intermediate to memory"
+        + (
+            ", the `dot`s are the batched `C @ d` of the small "
+            "matrices, which XLA does not fuse with the elementwise work"
+            if "dot" in ops
+            else ""
+        )
+        + ")"
+    )
+    if soa:
+        txt += "; the column kernel's is " + ", ".join(f"{v} `{k}`" for k, v in soa.items())
+    return txt
+
+
+def _per(c, key, n):
+    x = (c or {}).get(key)
+    return None if x is None else x / n
+
+
+def _err(r):
+    return f"\n\nError: `{r['error']}`" if r and "error" in r else ""
+
+
+def _sec_throughput(R, figs):
+    tp = R.get("throughput")
+    if not tp or "series" not in tp:
+        return "## Throughput\n\nNot measured in this run." + _err(tp)
+    bw = tp["bandwidth"]
+    lines = ["## Throughput", ""]
+    if figs.get("tp"):
+        lines += [f"![throughput]({figs['tp']})", ""]
+    lines += [
+        f"Streaming bandwidth ({bw['array_mb']:.0f} MB arrays, bytes = 3 x size for `a + b`): numpy into a "
+        f"preallocated output {bw['numpy_add_gb_s']:.1f} GB/s, `jax.jit` into a donated buffer "
+        f"{bw['jnp_add_donated_gb_s']:.1f} GB/s, numpy copy {bw['numpy_copy_gb_s']:.1f} GB/s; `jax.jit` into a fresh "
+        f"output {bw['jnp_add_fresh_output_gb_s']:.1f} GB/s (first-touch page faults of the new buffer). Limit used: "
+        f"**{bw['limit_gb_s']:.1f} GB/s**. Bytes per impact = values in + out x itemsize: planar "
+        f"{tp['bytes_values']['planar']['in']} in + {tp['bytes_values']['planar']['out']} out (`C`, `v`, `mu`, `e` -> "
+        f"impulse), sphere {tp['bytes_values']['sphere']['in']} + {tp['bytes_values']['sphere']['out']} (angle, speed, mu, e, "
+        f"spin -> five observables). Keeping more fields of the `Solution` raises the bytes and lowers the limit.",
+        "",
+    ]
+    sizes = sorted({p["n"] for s in tp["series"] for p in s["points"]})
+    rows = []
+    for s in tp["series"]:
+        byn = {p["n"]: p for p in s["points"]}
+        rows.append(
+            [s["path"], s["dtype"]]
+            + [_rate(byn[n]["impacts_per_s"]) if n in byn else "-" for n in sizes]
+            + [_rate(s["limit_impacts_per_s"])]
+        )
+    lines.append(
+        _table(["path", "dtype"] + [f"N = {n:.0e}" for n in sizes] + ["bandwidth limit"], rows)
+    )
+    lines.append("")
+    bt = R.get("batch_tail")
+    if bt and "plain" in bt:
+        rows = [
+            [
+                f"3-D ODE path ({bt['solver']}, rtol {bt['rtol']:g}), one vmap",
+                "float64",
+                f"{p['n']:,}",
+                _rate(p["impacts_per_s"]),
+                f"{p['s_per_impact'] * 1e6:.3g}",
+            ]
+            for p in bt["plain"]
+        ]
+        for k, r in bt.get("remedies", {}).items():
+            rows.append(
+                [
+                    f"3-D ODE path, {k.replace('_', ' + ')}",
+                    "float64",
+                    f"{r['n']:,}",
+                    _rate(r["impacts_per_s"]),
+                    f"{r['s_per_impact'] * 1e6:.3g}",
+                ]
+            )
+        f32 = bt.get("float32")
+        if f32:
+            rows.append(
+                [
+                    f"3-D ODE path ({f32['solver']}, rtol {f32['rtol']:g}), one vmap",
+                    "float32",
+                    f"{f32['n']:,}",
+                    _rate(f32["impacts_per_s"]),
+                    f"{f32['s_per_impact'] * 1e6:.3g}",
+                ]
+            )
+        lines += [
+            "The 3-D ODE path (from the batch-tail benchmark; no bandwidth limit is drawn for it: it is bound by "
+            "the integrator's loop, see below):",
+            "",
+            _table(["path", "dtype", "N", "impacts/s", "us / impact"], rows),
+            "",
+        ]
+    ca = []
+    for s in tp["series"]:
+        for p in s["points"]:
+            if p.get("cost_analysis"):
+                c = p["cost_analysis"]
+                ca.append(
+                    [
+                        s["path"],
+                        s["dtype"],
+                        f"{p['n']:.0e}",
+                        _fmt(_per(c, "flops", p["n"])),
+                        _fmt(_per(c, "transcendentals", p["n"])),
+                        _fmt(_per(c, "bytes_accessed", p["n"])),
+                        f"{p['timing']['compile_s']:.2f}",
+                    ]
+                )
+    if ca:
+        lines += [
+            "XLA's cost analysis of the compiled programs (per impact) and compile time:",
+            "",
+            _table(
+                ["path", "dtype", "N", "flops", "transcendentals", "bytes accessed", "compile s"],
+                ca,
+            ),
+            "",
+        ]
+        hlo = tp.get("hlo_custom_calls")
+        if hlo:
+            lines += [
+                f"Library calls inside the compiled planar program: {', '.join(f'`{h}`' for h in hlo) or 'none'}.",
+                "",
+            ]
+    return "\n".join(lines)
+
+
+def _sec_batch_tail(R, figs):
+    bt = R.get("batch_tail")
+    if not bt or "plain" not in bt:
+        return "## Batch tail\n\nNot measured in this run." + _err(bt)
+    lines = ["## Cost of the batch tail", ""]
+    if figs.get("bt"):
+        lines += [f"![batch tail]({figs['bt']})", ""]
+    lines += [
+        f"Under `vmap` the integrator's `while` loop runs until the slowest row is done, and every iteration "
+        f"costs every row: the time per impact follows the maximum number of steps, not the mean. 3-D ODE "
+        f"path, {bt['solver']}, rtol {bt['rtol']:g}, float64 (steps: accepted + rejected, all slip-phase solves "
+        f"of a row).",
+        "",
+    ]
+    rows = []
+    for p in bt["plain"]:
+        per_iter = p["s_per_impact"] / max(p["steps_max"], 1)
+        rows.append(
+            [
+                f"{p['n']:,}",
+                f"{p['steps_mean']:.1f}",
+                f"{p['steps_median']:.0f}",
+                f"{p['steps_p99']:.0f}",
+                p["steps_max"],
+                f"{p['steps_max'] / max(p['steps_mean'], 1e-9):.0f}x",
+                f"{p['s_per_impact'] * 1e6:.3g}",
+                _rate(p["impacts_per_s"]),
+                f"{per_iter * 1e9:.0f}",
+                f"{p['failed_fraction']:.2%}",
+                f"{p['compile_s']:.0f}",
+            ]
+        )
+    lines.append(
+        _table(
+            [
+                "N",
+                "mean steps",
+                "median",
+                "p99",
+                "max",
+                "max / mean",
+                "us / impact",
+                "impacts/s",
+                "ns per row per max-step",
+                "failed",
+                "compile s",
+            ],
+            rows,
+        )
+    )
+    lines.append("")
+    sr = bt.get("slow_rows")
+    if sr:
+        rows = [
+            [
+                f"[{b['lo']:g}, {b['hi'] if b['hi'] is not None else 'inf'})",
+                f"{b['rows']:,}",
+                f"{b['steps_mean']:.1f}",
+                b["steps_max"],
+            ]
+            for b in sr["by_distance_from_stick_boundary"]
+        ]
+        lines += [
+            "Where the slow rows are (largest batch): steps against the distance of `|K^-1 c| / mu` from 1, the "
+            "boundary between stick and resumed slip (NOTES trap 2). The slowest rows: "
+            + ", ".join(
+                f"row {x['row']} {x['steps']} steps (`|K^-1 c|/mu` = {x['kinv_c_over_mu']:.4f})"
+                for x in sr["slowest"][:6]
+            )
+            + ".",
+            "",
+            _table(["abs(abs(K^-1 c) / mu - 1)", "rows", "mean steps", "max steps"], rows),
+            "",
+        ]
+    rem = bt.get("remedies", {})
+    if rem:
+        rows = []
+        base = [p for p in bt["plain"] if p["n"] == max(q["n"] for q in bt["plain"])][0]
+        rows.append(
+            [
+                "one vmap (before)",
+                f"{base['n']:,}",
+                f"{base['s_per_impact'] * 1e6:.3g}",
+                _rate(base["impacts_per_s"]),
+                "1.00x",
+                "-",
+                "",
+            ]
+        )
+        for k, r in rem.items():
+            detail = ""
+            if k == "chunked":
+                detail = f"chunks of {r['chunk']:,}"
+            if k == "budget_retry":
+                detail = f"first pass max_steps {r['budget_max_steps_per_stage']} per stage, {r['retried_rows']} rows retried (chunks of {bt['chunk']:,})"
+            rows.append(
+                [
+                    k.replace("_", " + "),
+                    f"{r['n']:,}",
+                    f"{r['s_per_impact'] * 1e6:.3g}",
+                    _rate(r["impacts_per_s"]),
+                    f"{r['speedup']:.2f}x",
+                    _fmt(r["max_abs_diff_vs_plain"]),
+                    detail,
+                ]
+            )
+        lines += [
+            "Remedies, same rows, same process (after):",
+            "",
+            _table(
+                [
+                    "strategy",
+                    "N",
+                    "us / impact",
+                    "impacts/s",
+                    "speed-up",
+                    "max abs diff vs one vmap",
+                    "detail",
+                ],
+                rows,
+            ),
+            "",
+        ]
+    f32 = bt.get("float32")
+    if f32:
+        lines += [
+            f"float32 ({f32['solver']}, rtol {f32['rtol']:g}, N = {f32['n']:,}): {_rate(f32['impacts_per_s'])}, steps mean "
+            f"{f32['steps_mean']:.1f}, max {f32['steps_max']}, failed {f32['failed_fraction']:.2%}.",
+            "",
+        ]
+    return "\n".join(lines)
+
+
+def _sec_gradients(R):
+    gr = R.get("gradients")
+    if not gr or "closed_form" not in gr:
+        return "## Gradients\n\nNot measured in this run." + _err(gr)
+    lines = [
+        "## Gradient cost",
+        "",
+        f"Loss `{gr['loss']}` over a batch, parameters `(mu, e, s)` shared by all rows (`s` scales the approach "
+        f"velocities). Ratio = time of the gradient program / time of the forward program (default adjoint), "
+        f"each compiled on its own. Forward mode on the ODE path uses `adjoint=diffrax.ForwardMode()`.",
+        "",
+    ]
+    rows = []
+    names = {
+        "forward_jvp_1": "forward mode, `jvp`, 1 parameter",
+        "forward_jacfwd_3": "forward mode, `jacfwd`, 3 parameters",
+        "reverse_grad_3": "reverse mode, `grad`, 3 parameters",
+        "forward_forwardmode_adjoint": "forward pass with `ForwardMode` adjoint (no tangents)",
+    }
+    goal = {"forward_jvp_1": 2, "forward_jacfwd_3": 2, "reverse_grad_3": 4}
+    for kind in ("closed_form", "ode"):
+        g = gr.get(kind)
+        if not g:
+            continue
+        label = (
+            f"closed form (planar), N = {g['n']:,}"
+            if kind == "closed_form"
+            else f"ODE path (3-D), rtol {gr['rtol_ode']:g}, N = {g['n']:,}"
+        )
+        t_fwd = g["timings"]["forward"]
+
+        def prog(t, n=g["n"]):
+            pr = t.get("program") or {}
+            ops = pr.get("entry_ops") or {}
+            return [
+                _fmt(_per(pr, "flops", n)),
+                _fmt(_per(pr, "bytes_accessed", n)),
+                ", ".join(f"{v} {k}" for k, v in sorted(ops.items(), key=lambda kv: -kv[1])[:3])
+                or "-",
+            ]
+
+        rows.append(
+            [
+                label,
+                "forward",
+                f"{t_fwd['median_s'] * 1e3:.3g}",
+                "1.00",
+                "",
+                f"{t_fwd['compile_s']:.1f}",
+            ]
+            + prog(t_fwd)
+        )
+        for k, r in g["ratios"].items():
+            t = g["timings"][k]
+            lim = goal.get(k)
+            mark = (
+                ""
+                if lim is None
+                else ("met" if r <= lim else f"missed ({r / lim:.2f}x over {lim})")
+            )
+            rows.append(
+                [
+                    label,
+                    names.get(k, k),
+                    f"{t['median_s'] * 1e3:.3g}",
+                    f"{r:.2f}",
+                    mark,
+                    f"{t['compile_s']:.1f}",
+                ]
+                + prog(t)
+            )
+    lines.append(
+        _table(
+            [
+                "path",
+                "program",
+                "ms",
+                "ratio to forward",
+                "target",
+                "compile s",
+                "flops / row",
+                "bytes / row",
+                "top-level ops (XLA)",
+            ],
+            rows,
+        )
+    )
+    lines.append("")
+    for kind in ("closed_form", "ode"):
+        g = gr.get(kind)
+        if g:
+            lines.append(
+                f"- {kind}: forward- and reverse-mode gradients agree to {_fmt(g['fwd_rev_rel_diff'])} (relative)."
+            )
+    if gr.get("ode") is None:
+        lines.append("- ODE path: not measured in this mode.")
+    lines.append("")
+    return "\n".join(lines)
+
+
+def _sec_baselines(R):
+    bl = R.get("baselines")
+    if not bl or "planar" not in bl:
+        return "## Baselines\n\nNot measured in this run." + _err(bl)
+    p = bl["planar"]
+    o = bl["ode3d"]
+    rows = [
+        [
+            f"planar closed form, N = {p['n']:,}",
+            "`jit(vmap(solve))`",
+            _rate(p["jaximpact"]["impacts_per_s"]),
+            "1",
+            "-",
+        ],
+        [
+            "",
+            "numpy vectorised (same formulas)",
+            _rate(p["numpy"]["impacts_per_s"]),
+            f"{p['jaximpact']['impacts_per_s'] / p['numpy']['impacts_per_s']:.2f}x",
+            _fmt(p["numpy"]["max_rel_diff"]),
+        ],
+        [
+            "",
+            f"pure Python loop ({p['n_python']:,} rows)",
+            _rate(p["python"]["impacts_per_s"]),
+            f"{p['speedup_vs_python']:.0f}x",
+            _fmt(p["python"]["max_rel_diff"]),
+        ],
+        [
+            f"3-D slip (ODE), rtol {o['rtol']:g}",
+            f"`jit(vmap(solve))`, N = {o['n_batch']:,}",
+            _rate(o["jaximpact"]["impacts_per_s"]),
+            "1",
+            _fmt(o["jaximpact"]["max_rel_err"]),
+        ],
+    ]
+    for m, s in o["scipy"].items():
+        rows.append(
+            [
+                "",
+                f"scipy `solve_ivp` {m} in a Python loop",
+                _rate(s["impacts_per_s"]),
+                f"{o['jaximpact']['impacts_per_s'] / s['impacts_per_s']:.0f}x",
+                _fmt(s["max_rel_err"]),
+            ]
+        )
+    rows.append(
+        [
+            "",
+            "the reference (scipy DOP853, rtol 1e-13)",
+            _rate(1 / o["reference_s_per_impact"]),
+            "-",
+            "0",
+        ]
+    )
+    lines = [
+        "## Baselines (what users write today)",
+        "",
+        "Same process, same rows. For the planar closed form the last column is the largest relative difference "
+        "from jaximpact's impulses (the baselines are checked before they are timed); for the 3-D slip it is the "
+        f"max relative impulse error against the reference on {o['n_reference_rows']} rows.",
+        "",
+        _table(
+            ["case", "implementation", "impacts/s", "jaximpact speed-up", "error / difference"],
+            rows,
+        ),
+        "",
+    ]
+    ej, es = o["jaximpact"]["max_rel_err"], o["scipy"]["DOP853"]["max_rel_err"]
+    if ej is not None and es is not None and ej > 3 * es:
+        lines += [
+            f"At the same rtol the errors are not equal: jaximpact's {_fmt(ej)} against scipy DOP853's {_fmt(es)} "
+            f"(the scipy loop integrates in `p` with a stick threshold of 10 rtol as well, but on the reference's rows "
+            f"only, which exclude the stiff rows close to the stick boundary). The work-precision table gives "
+            f"jaximpact's time at a tighter rtol for an error like scipy's.",
+            "",
+        ]
+    return "\n".join(lines)
+
+
+def _sec_sweep(R):
+    sw = R.get("sweep")
+    if not sw:
+        return ""
+    lines = ["## Sphere sweep (`bench_sweep.py`)", ""]
+    if "error" in sw:
+        return "\n".join(lines) + _err(sw)
+    if "skipped" in sw:
+        return "\n".join(lines + [f"Skipped: {sw['skipped']}.", ""])
+    rows = []
+
+    def walk(prefix, d):
+        for k, v in d.items():
+            if k in ("machine", "name", "mode", "wall_s"):
+                continue
+            key = f"{prefix}{k}"
+            if isinstance(v, dict):
+                walk(key + ".", v)
+            elif isinstance(v, (list, tuple)):
+                if len(v) <= 8 and all(not isinstance(x, (dict, list)) for x in v):
+                    rows.append(
+                        [
+                            f"`{key}`",
+                            ", ".join(_fmt(x) if isinstance(x, float) else str(x) for x in v),
+                        ]
+                    )
+            else:
+                rows.append([f"`{key}`", _fmt(v) if isinstance(v, float) else str(v)])
+
+    walk("", sw)
+    lines += [_table(["quantity", "value"], rows), ""]
+    return "\n".join(lines)
+
+
+def _sec_targets(T):
+    if not T:
+        return ""
+    rows = [
+        [t["target"], t["measured"], t["goal"], "**met**" if t["met"] else "**missed**", t["by"]]
+        for t in T
+    ]
+    return "\n".join(
+        ["## Targets", "", _table(["target", "measured", "goal", "", "by how much"], rows), ""]
+    )
+
+
+def _grad_profile_txt(g) -> str:
+    tf = g["timings"]["forward"].get("program") or {}
+    parts = []
+    for k in ("reverse_grad_3", "forward_jacfwd_3"):
+        t = g["timings"].get(k, {}).get("program") or {}
+        if tf.get("flops") and t.get("flops"):
+            ops_f = sum((tf.get("entry_ops") or {}).values())
+            ops_t = sum((t.get("entry_ops") or {}).values())
+            parts.append(
+                f"{k}: {t['flops'] / tf['flops']:.1f}x the forward's flops, {t['bytes_accessed'] / tf['bytes_accessed']:.1f}x "
+                f"its bytes, {ops_t} top-level operations against {ops_f}"
+            )
+    txt = ". XLA's profile of the programs: " + "; ".join(parts) if parts else ""
+    return (
+        txt
+        + ". The derivative of the select-heavy closed form (every `where` and safe division of every phase "
+        "and milestone, both branches) is a much larger program than the forward, and it is as unfused: each "
+        "top-level operation writes an N-row intermediate."
+    )
+
+
+def _why(R, T) -> str:
+    """The explanations of missed targets, with the numbers that show them."""
+    missed = [t for t in T if not t["met"]]
+    if not missed:
+        return ""
+    lines = ["## Why targets are missed (and the profile that shows it)", ""]
+    tp = R.get("throughput")
+    if tp and "series" in tp and any("closed form" in t["target"] for t in missed):
+        s = _find(tp["series"], "planar", "float64")
+        soa = _find(tp["series"], "planar_soa", "float64")
+        npy = _find(tp["series"], "numpy", "float64")
+        n6 = 10**6 if _point(s, 10**6) else max(p["n"] for p in s["points"])
+        p, q, r = _point(s, n6), _point(soa, n6), _point(npy, n6)
+        txt = (
+            f"- **Closed form.** At N = {n6:.0e} the planar `solve` runs at {_rate(p['impacts_per_s'])}, while the same "
+            f"formulas hand-written in `jax.numpy` on columns run at {_rate(q['impacts_per_s']) if q else '-'} and in numpy at "
+            f"{_rate(r['impacts_per_s']) if r else '-'}, in the same process. So the machine and XLA can do it; "
+            f"`solve`'s generality costs the difference."
+        )
+        ca = p.get("cost_analysis") or {}
+        if ca:
+            qa = (q or {}).get("cost_analysis") or {}
+            txt += (
+                f" XLA counts {_fmt(_per(ca, 'flops', p['n']))} flops and {_fmt(_per(ca, 'bytes_accessed', p['n']))} bytes "
+                f"accessed per impact in `solve`'s program against {_fmt(_per(qa, 'flops', q['n']) if q else None)} flops and "
+                f"{_fmt(_per(qa, 'bytes_accessed', q['n']) if q else None)} bytes for the column kernel"
+            )
+            eff = (_per(ca, "bytes_accessed", p["n"]) or 0) * p["impacts_per_s"] / 1e9
+            txt += (
+                f": the program moves {_fmt(_per(ca, 'bytes_accessed', p['n']))} bytes per impact where "
+                f"{s['bytes_per_impact']} are needed, {eff:.1f} GB/s at the measured rate{_ops_txt(tp)}. That traffic "
+                f"runs at about the rate `jax.jit` reaches writing into freshly "
+                f"allocated buffers ({tp['bandwidth']['jnp_add_fresh_output_gb_s']:.1f} GB/s, page faults "
+                f"included): at large N the closed form is bound by its intermediates' memory traffic, not by "
+                f"arithmetic and not by its inputs. Written elementwise on columns (the hand-written kernel) "
+                f"the same work is {q['impacts_per_s'] / p['impacts_per_s']:.0f}x faster."
+                if q
+                else ""
+            )
+        hlo = tp.get("hlo_custom_calls")
+        if hlo:
+            txt += (
+                f" Its HLO calls LAPACK ({', '.join(f'`{h}`' for h in hlo)}): `jnp.linalg.solve` on the 1x1 tangential "
+                f"block in `_closed_form.blocks` (and `det`/`solve` on 2x2 and 3x3 blocks in 3-D) become one batched "
+                f"LAPACK call per program, which cannot fuse with the elementwise work; an explicit `c / K` (1x1) or "
+                f"Cramer's rule (2x2) removes them."
+            )
+        lines += [txt]
+        bw = tp["bandwidth"]
+        lines += [
+            f"- **Bandwidth limit.** The limit ({bw['limit_gb_s']:.1f} GB/s over {s['bytes_per_impact']} B = "
+            f"{_rate(s['limit_impacts_per_s'])}) is what a purely streaming kernel could reach; a fresh output "
+            f"buffer per call costs first-touch page faults ({bw['jnp_add_fresh_output_gb_s']:.1f} GB/s for a plain "
+            f"`jnp` add into a new buffer), which every `jit` call with new outputs pays at large N."
+        ]
+    bt = R.get("batch_tail")
+    if (
+        bt
+        and "plain" in bt
+        and any("ODE path" in t["target"] and "impacts/s" in t["target"] for t in missed)
+    ):
+        p = [q for q in bt["plain"] if q["n"] >= 10_000] or bt["plain"]
+        p = p[-1]
+        per_iter = p["s_per_impact"] / max(p["steps_max"], 1)
+        txt = (
+            f"- **ODE path throughput.** At N = {p['n']:,} the batch runs {p['steps_max']} loop iterations (the "
+            f"slowest row's steps) while the mean row needs {p['steps_mean']:.1f}: the batch pays "
+            f"{p['steps_max'] / max(p['steps_mean'], 1e-9):.0f}x the mean work. One loop iteration costs "
+            f"{per_iter * 1e9:.0f} ns per row ({bt['solver']}, events, PID controller). At that cost 100 k impacts/s "
+            f"allows {1e-5 / per_iter:.1f} iterations per batch; without any tail (every row at the mean) it would "
+            f"give {_rate(1 / (per_iter * max(p['steps_mean'], 1)))}, so the target needs both the tail removed and a "
+            f"cheaper iteration."
+        )
+        sr = bt.get("slow_rows")
+        if sr:
+            near = [
+                b
+                for b in sr["by_distance_from_stick_boundary"]
+                if b["hi"] is not None and b["hi"] <= 0.03
+            ]
+            far = [b for b in sr["by_distance_from_stick_boundary"] if b["lo"] >= 0.3]
+            if near and far:
+                txt += (
+                    f" The slow rows sit at the stick boundary: rows with `|K^-1 c| / mu` within 3 % of 1 take up to "
+                    f"{max(b['steps_max'] for b in near)} steps, rows more than 30 % from it at most "
+                    f"{max(b['steps_max'] for b in far)}."
+                )
+        txt += (
+            " Diagnosis (per-step trajectories of the slowest rows): the slip direction settles on an invariant "
+            "direction of the slip flow (where `c - mu K theta` is parallel to `theta`) within a few units of the "
+            "regularised variable s, but near the boundary the slip speed `|V_tau|` decays (or, past the boundary, "
+            "grows) at a rate that vanishes there. That pair is stiff: the explicit solver's step is held at its "
+            "stability limit (h about 4 to 7 in s, 20-25 % rejected steps) for hundreds of steps while nothing but "
+            "a straight-line slip happens, which the closed form of `_closed_form` already solves exactly."
+        )
+        lines += [txt]
+    wp = R.get("work_precision")
+    if wp and "curves" in wp:
+        loose = [
+            (c, q)
+            for c in wp["curves"]
+            for q in c["points"]
+            if q["rtol"] >= 1e-3 and q.get("failed_fraction", 0) > 0
+        ]
+        if loose:
+            c, q = loose[0]
+            lines += [
+                (
+                    f"- **Looser tolerances are slower.** At rtol {q['rtol']:g} ({c['solver']}, {c['dtype']}) "
+                    f"{q['failed_fraction']:.2%} of the rows run into `max_steps` (max {q['steps_max']} steps), which sets the "
+                    f"whole batch's cost. Diagnosis: with the stick threshold at 10 rtol, the step in which `V_n` reaches 0 "
+                    f"often also crosses the stick threshold; the milestone's event wins (first in pytree order), and the "
+                    f"next stage starts with `|V_tau|` already below the threshold, where a sign-change event can no longer "
+                    f"fire. That stage then integrates on at `|V_tau|` of a few `atol` (the explicit method's instability "
+                    f"balancing the error control) until `max_steps`. A check of `|V_tau| <= stick_tol` at each stage's "
+                    f"start (stick at once) removes it."
+                )
+            ]
+    gr = R.get("gradients")
+    if gr and any("gradient" in t["target"] for t in missed):
+        for kind in ("closed_form", "ode"):
+            g = gr.get(kind)
+            if not g:
+                continue
+            bad = [
+                (k, r)
+                for k, r in g["ratios"].items()
+                if (k.startswith("forward_jac") and r > 2) or (k.startswith("reverse") and r > 4)
+            ]
+            if bad:
+                lines += [
+                    f"- **Gradients, {kind}.** "
+                    + "; ".join(f"{k}: {r:.2f}x the forward" for k, r in bad)
+                    + (
+                        ". Forward mode through diffrax needs `ForwardMode()` as the adjoint; reverse mode stores "
+                        "checkpoints of every step of every slip-phase solve (`RecursiveCheckpointAdjoint`) and "
+                        "differentiates the event root finds."
+                        if kind == "ode"
+                        else _grad_profile_txt(g)
+                    )
+                ]
+    lines.append("")
+    return "\n".join(lines)
+
+
+def _sec_gpu(out: Path, figs_gpu) -> str:
+    G = _load(out, "gpu")
+    lines = ["## GPU", ""]
+    if not G:
+        lines += [
+            "No GPU was lent to this task, so there are no GPU figures. The harness is device-agnostic (JAX picks "
+            "the device; nothing in it names the CPU): on a machine with a GPU, `python benchmarks/run.py --quick` "
+            "writes `results/gpu/*.json` and this section becomes a table of its own, with the device named. CPU "
+            "and GPU numbers are never combined in one ratio.",
+            "",
+        ]
+        return "\n".join(lines)
+    info = next(iter(G.values())).get("machine", {})
+    lines += [
+        f"Device: **{info.get('device', '?')}** ({short_machine(info) if info else ''}). Ratios below are GPU-only.",
+        "",
+    ]
+    T = targets(G)
+    if T:
+        lines += [
+            _table(
+                ["target (GPU)", "measured", "goal", "", "by how much"],
+                [
+                    [
+                        t["target"],
+                        t["measured"],
+                        t["goal"],
+                        "met" if t["met"] else "missed",
+                        t["by"],
+                    ]
+                    for t in T
+                ],
+            ),
+            "",
+        ]
+    for k, f in figs_gpu.items():
+        if f:
+            lines += [f"![{k} (GPU)]({f})", ""]
+    return "\n".join(lines)
+
+
+def _sec_history(out: Path) -> str:
+    H = load_json(out / "results" / "history.json")
+    if not H or not H.get("runs"):
+        return ""
+    rows = []
+    for h in H["runs"][-12:]:
+        o = h.get("ode") or {}
+        w = h.get("wp") or {}
+        rows.append(
+            [
+                h.get("date", "?"),
+                f"`{h.get('commit')}`{'+' if h.get('dirty') else ''}",
+                h.get("mode", "?"),
+                h.get("platform", "?"),
+                f"{o.get('solver', '-')} {o.get('rtol', '-')}",
+                f"{o.get('n', '-'):,}" if isinstance(o.get("n"), int) else "-",
+                _fmt(o.get("steps_mean")),
+                o.get("steps_max", "-"),
+                f"{o['failed_fraction']:.2%}" if "failed_fraction" in o else "-",
+                "; ".join(f"{k}: {v}" for k, v in w.items()),
+            ]
+        )
+    return "\n".join(
+        [
+            "## Step-count history (solver versions)",
+            "",
+            "Step counts do not depend on the machine, so they are comparable across runs and commits (times are not). "
+            "One row per harness run; `+` marks uncommitted changes.",
+            "",
+            _table(
+                [
+                    "date",
+                    "commit",
+                    "mode",
+                    "platform",
+                    "ODE solver, rtol",
+                    "N",
+                    "mean steps",
+                    "max steps",
+                    "failed",
+                    "work-precision max steps by solver (rtol 1e-3 / 1e-6 / 1e-9 / 1e-12)",
+                ],
+                rows,
+            ),
+            "",
+        ]
+    )
+
+
+def append_history(out: Path, plat: str):
+    R = _load(out, plat)
+    bt = R.get("batch_tail") or {}
+    wp = R.get("work_precision") or {}
+    info = next((r.get("machine") for r in R.values() if r.get("machine")), {}) or {}
+    ode = {}
+    if bt.get("plain"):
+        p = bt["plain"][-1]
+        ode = {
+            "solver": bt["solver"],
+            "rtol": bt["rtol"],
+            "n": p["n"],
+            "steps_mean": p["steps_mean"],
+            "steps_max": p["steps_max"],
+            "failed_fraction": p["failed_fraction"],
+        }
+    wps = {}
+    for c in wp.get("curves", []):
+        if c["kind"] == "batch" and c["dtype"] == "float64":
+            d = {p["rtol"]: p["steps_max"] for p in c["points"]}
+            wps[c["solver"]] = " / ".join(str(d.get(r, "-")) for r in (1e-3, 1e-6, 1e-9, 1e-12))
+    path = out / "results" / "history.json"
+    H = load_json(path) or {"runs": []}
+    H["runs"].append(
+        {
+            "date": info.get("date"),
+            "commit": info.get("commit"),
+            "dirty": info.get("dirty"),
+            "mode": info.get("mode"),
+            "platform": plat,
+            "ode": ode,
+            "wp": wps,
+        }
+    )
+    save_json(path, H)
+
+
+def write(out: Path):
+    out = Path(out)
+    figdir = out / "figures"
+    figdir.mkdir(parents=True, exist_ok=True)
+    R = _load(out, "cpu")
+    info = next((r.get("machine") for r in R.values() if r.get("machine")), None)
+    figs = {}
+    if info:
+        for key, fn, name in (
+            ("wp", fig_work_precision, "work_precision.png"),
+            ("tp", fig_throughput, "throughput.png"),
+            ("bt", fig_batch_tail, "batch_tail.png"),
+        ):
+            p = fn(R, figdir / name, info)
+            figs[key] = f"figures/{name}" if p else None
+    G = _load(out, "gpu")
+    figs_gpu = {}
+    ginfo = next((r.get("machine") for r in G.values() if r.get("machine")), None)
+    if ginfo:
+        for key, fn, name in (
+            ("work-precision", fig_work_precision, "gpu_work_precision.png"),
+            ("throughput", fig_throughput, "gpu_throughput.png"),
+            ("batch tail", fig_batch_tail, "gpu_batch_tail.png"),
+        ):
+            p = fn(G, figdir / name, ginfo)
+            figs_gpu[key] = f"figures/{name}" if p else None
+    T = targets(R)
+    run = load_json(out / "results" / "cpu" / "run.json") or {}
+    parts = [PREAMBLE]
+    if info:
+        lines = [
+            "## Machine and run",
+            "",
+            f"- CPU: **{info['cpu']}**, {info['cores_available']} cores available ({info['cores']} reported), "
+            f"{info.get('memory_gb')} GB memory; JAX device `{info['device']}`.",
+            "- Versions: "
+            + ", ".join(f"{k} {v}" for k, v in info["versions"].items() if v)
+            + f"; Python {info['python']}.",
+            f"- Run: mode `{run.get('mode', info.get('mode'))}`, {info['date']}, commit `{info.get('commit')}`"
+            f"{' with uncommitted changes' if info.get('dirty') else ''}; total wall time "
+            f"{_fmt(run.get('wall_s'))} s, of which {_fmt(run.get('compile_s'))} s compiling the timed programs"
+            + (f"; failed benchmarks: {', '.join(run['failures'])}" if run.get("failures") else "")
+            + "".join(
+                f"; re-run afterwards ({r['mode']}, {r['date']}): {', '.join(r['benches'])} ({_fmt(r['wall_s'])} s)"
+                for r in run.get("partial_reruns", [])
+            )
+            + ".",
+            "- The ODE-path benchmarks call `solve` with "
+            + (
+                ", ".join(f"`{k}={v}`" for k, v in info.get("solve_kwargs_ode", {}).items())
+                or "its defaults"
+            )
+            + (
+                ": the contacts here have cond(C) <= 15, so `solve`'s implicit branch for cond(C) > 1e5 never runs on them, "
+                "but under `jit` with traced `C` it is built anyway (more to trace and compile)."
+                if info.get("solve_kwargs_ode")
+                else "."
+            ),
+            "- Load average (1 min) at the start / end of each benchmark: "
+            + ", ".join(
+                f"{k} {r['machine'].get('loadavg_start', [0])[0]:.1f} / {r['machine'].get('loadavg_end', [0])[0]:.1f}"
+                for k, r in R.items()
+                if r.get("machine") and k != "run"
+            )
+            + ".",
+            "- Wall time per benchmark: "
+            + ", ".join(
+                f"{k} {r['wall_s']:.0f} s" for k, r in R.items() if "wall_s" in r and k != "run"
+            )
+            + ".",
+            "",
+        ]
+        parts.append("\n".join(lines))
+    parts += [
+        _sec_targets(T),
+        _why(R, T),
+        _sec_work_precision(R, figs),
+        _sec_throughput(R, figs),
+        _sec_batch_tail(R, figs),
+        _sec_gradients(R),
+        _sec_baselines(R),
+        _sec_sweep(R),
+        _sec_gpu(out, figs_gpu),
+        _sec_history(out),
+    ]
+    text = "\n".join(p.rstrip() + "\n" for p in parts if p)
+    (out / "README.md").write_text(text)
+    return out / "README.md"
