@@ -131,7 +131,7 @@ def run(args) -> int:
     if args.plot:
         from ._plot_fit import plot_fit
 
-        plot_fit(comparison, path=args.plot)
+        plot_fit(comparison, path=args.plot, data=data)
 
     if args.json:
         out = comparison.to_dict()

@@ -401,7 +401,8 @@ class FitResult:
     - `prediction`: the model at the fitted values; `residuals = prediction - value` (natural units);
       `weighted_residuals`: times each point's weight; `weights`: `{quantity: weight}`.
     - `quantities`: the quantities fitted, in canonical order; `rms`: `{quantity: RMS residual}`.
-    - `loss`: the sum of squared weighted residuals; `aic`: `n ln(loss / n) + 2 k`.
+    - `loss`: the sum of squared weighted residuals; `aic`: `n ln(loss / n) + 2 k` (NaN when
+      `n <= k`: the fit is then exact and AIC undefined).
     - `n_points`, `n_params`; `iterations` (optax plus polishing, of the winning start);
       `converged`.
     - `data`: the name of the data set; `setup`: the [`jaximpact.SphereSetup`][] used.
@@ -480,7 +481,7 @@ class FitResult:
         parts = [f"{self.rule}: mu = {_pm(self.mu, self.stderr['mu'])}"]
         parts.append(f"{self.symbol} = {_pm(self.coefficient, self.stderr['coefficient'])}")
         parts += [f"rms {q} = {v:.4g}" for q, v in self.rms.items()]
-        parts.append(f"AIC = {self.aic:.2f}")
+        parts.append("AIC n/a" if math.isnan(self.aic) else f"AIC = {self.aic:.2f}")
         if not self.converged:
             parts.append("NOT CONVERGED")
         return ", ".join(parts)
@@ -678,8 +679,9 @@ def fit(
     best = int(np.nanargmin(np.where(np.isfinite(loss), loss, np.inf)))
     theta_b = theta[best]
     r, J, pred = model.evaluate(np.tile(theta_b[None], (starts, 1)), rows)
-    n = len(selected)
-    r, J, pred = r[0, :n], J[0, :n], pred[0, :n]
+    n_all = len(selected)
+    r, J, pred = r[0, :n_all], J[0, :n_all], pred[0, :n_all]
+    n = int(np.sum(w > 0))  # points that count (a quantity may be given weight 0)
     rss = float(np.sum(r * r))
     k = int(np.sum(mask))
     cov = np.zeros((2, 2))
@@ -697,7 +699,11 @@ def fit(
             pass
     resid = pred - selected.value
     rms = {q: float(np.sqrt(np.mean(resid[selected.quantity == q] ** 2))) for q in present}
-    aic = n * math.log(rss / n) + 2 * k if rss > 0 else -math.inf
+    # AIC needs residual degrees of freedom: with n <= k the fit is exact and AIC undefined (NaN).
+    if n <= k:
+        aic = math.nan
+    else:
+        aic = n * math.log(rss / n) + 2 * k if rss > 0 else -math.inf
     near = 1e-6 * (bhi - blo)
     at_bound = {
         "mu": bool(mask[0] and theta_b[0] <= 1e-6),
@@ -724,7 +730,7 @@ def fit(
         rms=rms,
         loss=rss,
         aic=aic,
-        n_points=n,
+        n_points=n_all,
         n_params=k,
         iterations=int(iters[best]),
         converged=bool(done[best]),
@@ -833,8 +839,11 @@ class Comparison:
 
     @property
     def best(self) -> FitResult:
-        """The fit with the lowest AIC."""
-        return min(self.fits, key=lambda f: f.aic)
+        """The fit with the lowest AIC (the lowest loss where AIC is undefined: n <= k)."""
+        finite = [f for f in self.fits if math.isfinite(f.aic) or f.aic == -math.inf]
+        if finite:
+            return min(finite, key=lambda f: f.aic)
+        return min(self.fits, key=lambda f: f.loss)
 
     def table(self) -> str:
         """The comparison as a text table: fitted values with standard errors, RMS residual per
@@ -860,6 +869,9 @@ class Comparison:
         cols += ["AIC", "dAIC", "conv"]
         best = self.best.aic
         rows = []
+        notes = []
+        if any(math.isnan(f.aic) for f in self.fits):
+            notes.append("AIC n/a: no more points than fitted parameters (the fit is exact)")
         for f in self.fits:
             row = [f.rule, _pm_cell(f.mu, f.stderr["mu"], "mu" in f.fitted)]
             row.append(
@@ -867,7 +879,11 @@ class Comparison:
                 + _pm_cell(f.coefficient, f.stderr["coefficient"], "coef" in f.fitted)
             )
             row += [f"{f.rms[q]:.4g}" for q in self.quantities]
-            row += [f"{f.aic:.2f}", f"{f.aic - best:.2f}", "yes" if f.converged else "NO"]
+            if math.isnan(f.aic):
+                row += ["n/a", "n/a"]
+            else:
+                row += [f"{f.aic:.2f}", f"{f.aic - best:.2f}"]
+            row.append("yes" if f.converged else "NO")
             bound = [k for k, v in f.at_bound.items() if v]
             if bound:
                 row[-1] += " (at bound: " + ", ".join(bound) + ")"
@@ -876,6 +892,7 @@ class Comparison:
         line = "  ".join(c.ljust(w) for c, w in zip(cols, widths))
         out = [head, line, "  ".join("-" * w for w in widths)]
         out += ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
+        out += notes
         return "\n".join(x.rstrip() for x in out)
 
     def to_dict(self) -> dict:

@@ -22,17 +22,21 @@ _STYLES = {"newton": "-", "poisson": "--", "stronge": ":", "ivanov": "-"}
 
 def _pyplot():
     try:
-        import matplotlib
-
-        if not os.environ.get("MPLBACKEND"):
-            matplotlib.use("Agg", force=False)
+        import matplotlib  # noqa: F401
         import matplotlib.pyplot as plt
     except ImportError:
         raise ImportError("plotting needs matplotlib: pip install jaximpact[plot]") from None
     return plt
 
 
-def plot_fit(result, path: str | os.PathLike | None = None, *, angles=None, dpi: int = 120):
+def plot_fit(
+    result,
+    path: str | os.PathLike | None = None,
+    *,
+    data=None,
+    angles=None,
+    dpi: int = 120,
+):
     """Plot data and fitted curves.
 
     **Arguments:**
@@ -40,6 +44,8 @@ def plot_fit(result, path: str | os.PathLike | None = None, *, angles=None, dpi:
     - `result`: a [`jaximpact.Comparison`][] (one colour per rule) or a single
       [`jaximpact.FitResult`][].
     - `path`: write the figure there (any format matplotlib knows, by the file's extension).
+    - `data`: the whole [`jaximpact.Dataset`][]; its points outside the fitted angle range are drawn
+      as open circles.
     - `angles`: the angles of the curves (default 0.5 to 89.5 degrees).
 
     **Returns:** the matplotlib `Figure`.
@@ -57,7 +63,25 @@ def plot_fit(result, path: str | os.PathLike | None = None, *, angles=None, dpi:
     shown = (first.min_angle, first.max_angle)
     for ax, q in zip(axes, quantities):
         sel = first.quantity == q
-        ax.plot(first.angle_deg[sel], first.value[sel], "ko", ms=5, label=f"data ({first.data})")
+        ax.plot(first.angle_deg[sel], first.value[sel], "ko", ms=5, label=f"fitted ({first.data})")
+        if data is not None:
+            lo, hi = shown
+            outside = np.zeros(len(data.angle_deg), bool)
+            if lo is not None:
+                outside |= data.angle_deg < lo
+            if hi is not None:
+                outside |= data.angle_deg > hi
+            rest = (data.quantity == q) & outside
+            if np.any(rest):
+                ax.plot(
+                    data.angle_deg[rest],
+                    data.value[rest],
+                    "o",
+                    mfc="none",
+                    mec="0.4",
+                    ms=5,
+                    label="not fitted",
+                )
         for f in fits:
             curve = f.predict(grid, q)
             label = f"{f.rule}: mu={f.mu:.3f}, {f.symbol}={f.coefficient:.3f}"

@@ -1,0 +1,727 @@
+"""Exact gradients of `solve` and of the sphere observables, checked against finite differences.
+
+Every float field of the `Solution` (impulse, v_plus, the energy change both ways, the normal work,
+the milestones `p_*` and the four equivalent coefficients) and every observable of `sphere_rebound`
+is differentiated with respect to `mu`, the rule's coefficient, `v_minus` and `C` (for the sphere:
+angle, speed, spin, radius, mass, inertia), in forward mode (`jax.jacfwd`, with
+`diffrax.ForwardMode()` on the integrated path) and in reverse mode (`jax.jacrev`, i.e. `jax.grad`
+of each output), on every path:
+
+- planar closed form: slip throughout, slip then stick, slip then reversal (relative error <= 1e-6,
+  128 random cases, all four rules);
+- the 3-D integrated path (diffrax with events; the event impulses depend on the parameters and that
+  dependence is part of the gradient): turning slip throughout, then stick, then resumed slip
+  (relative error <= 1e-4, 32 random cases, all four rules);
+- the sphere observables on the planar closed form (<= 1e-6, 100 random cases, all four rules).
+
+At a regime switch (stick exactly at the end; stick exactly at the end of compression) the gradient
+is finite and equals one of the one-sided derivatives; no gradient is NaN, including `V_tau- = 0`,
+`mu = 0` and grazing impacts.
+
+Cost. The rule is data inside `solve` (one compiled implementation serves every rule), so the
+batched derivatives run eagerly around that one compiled function: each transformation (jvp,
+vjp, plain values) of each contact dimension is compiled once, whatever the rule. Every call uses
+the same batch size (`ROWS`) so that nothing is compiled twice. Finite differences reuse the forward
+call: the nominal case and its stencil points are rows of one batch, and the values come back as
+the auxiliary output of `jax.jacfwd`.
+"""
+
+import diffrax as dfx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaximpact import Ivanov, Newton, Poisson, Stronge, solve, sphere_rebound
+
+jax.config.update("jax_enable_x64", True)
+
+from helpers import random_approach, random_spd  # noqa: E402
+
+RULES = (Newton, Poisson, Stronge, Ivanov)
+FIELDS = (
+    "energy_change",
+    "energy_change_integral",
+    "normal_work",
+    "p_compression",
+    "p_min_energy",
+    "p_end",
+    "p_stick",
+)
+COEFFICIENTS = ("newton", "poisson", "stronge", "ivanov")
+ROWS = (
+    480  # every batched planar call has this many rows (padded): each transformation compiles once
+)
+ROWS_3D = 192  # the same for the integrated 3-D path (8 cases x 23 stencil rows)
+# The integrated path: Tsit5 compiles faster than the float64 default (Dopri8); the gradient code is
+# the same. The stiff solver is not built (these contacts are well conditioned).
+ODE_OPTIONS = dict(solver=dfx.Tsit5(), stiff_solver=None)
+
+
+def output_names(dim):
+    comps = ("t", "n") if dim == 2 else ("t1", "t2", "n")
+    names = [f"impulse_{c}" for c in comps] + [f"v_plus_{c}" for c in comps]
+    return names + list(FIELDS) + [f"coefficient_{c}" for c in COEFFICIENTS]
+
+
+def unpack(theta, dim):
+    """theta = (mu, coefficient, v_minus, upper triangle of C)."""
+    mu, k = theta[0], theta[1]
+    v = theta[2 : 2 + dim]
+    iu = np.triu_indices(dim)
+    C = jnp.zeros((dim, dim), theta.dtype).at[iu].set(theta[2 + dim :])
+    return mu, k, v, C + jnp.triu(C, 1).T
+
+
+def pack(mu, k, v, C):
+    C = np.asarray(C)
+    return np.concatenate([[mu, k], v, C[np.triu_indices(len(v))]])
+
+
+def flat_outputs(sol):
+    """Every float field of a Solution as one vector (p_stick: 0 where slip does not stop)."""
+    p_stick = jnp.where(jnp.isfinite(sol.p_stick), sol.p_stick, 0.0)
+    scalars = [getattr(sol, f) for f in FIELDS[:-1]] + [p_stick]
+    scalars += [getattr(sol.coefficients, c) for c in COEFFICIENTS]
+    return jnp.concatenate([sol.impulse, sol.v_plus, jnp.stack(scalars)])
+
+
+def flags(sol):
+    """The regime of a solution: stuck, reversed, slip stopped before the end, integrated."""
+    return jnp.stack(
+        [sol.stuck, sol.reversed, jnp.isfinite(sol.p_stick), sol.used_ode, sol.ok]
+    ).astype(jnp.float64)
+
+
+def contact_fn(rule_cls, dim, **options):
+    def f(theta):
+        mu, k, v, C = unpack(theta, dim)
+        sol = solve(C, v, mu=mu, rule=rule_cls(k), throw=False, **options)
+        return flat_outputs(sol), flags(sol)
+
+    return f
+
+
+def pad_rows(X):
+    X = np.asarray(X, float)
+    n = len(X)
+    rows = ROWS if X.shape[1] == 7 else ROWS_3D
+    assert n <= rows, n
+    return jnp.asarray(np.concatenate([X, np.repeat(X[-1:], rows - n, axis=0)])), n
+
+
+def forward(f, X):
+    """`jax.jacfwd` of f at every row of X, with f's value and flags (one eager batched call)."""
+    Xp, n = pad_rows(X)
+
+    def g(theta):
+        out, fl = f(theta)
+        return out, (out, fl)
+
+    J, (values, fl) = jax.vmap(jax.jacfwd(g, has_aux=True))(Xp)
+    return np.asarray(J)[:n], np.asarray(values)[:n], np.asarray(fl)[:n]
+
+
+def reverse(f, X):
+    """`jax.jacrev` (reverse mode: one vjp per output) of f at every row of X."""
+    Xp, n = pad_rows(X)
+    J = jax.vmap(jax.jacrev(lambda t: f(t)[0]))(Xp)
+    return np.asarray(J)[:n]
+
+
+def steps_for(T, h):
+    return h * np.maximum(1.0, np.abs(T))
+
+
+def stencil(T, h):
+    """Rows: each case, then case + h_j e_j for every j, then case - h_j e_j."""
+    T = np.asarray(T, float)
+    N, P = T.shape
+    E = np.eye(P)[None] * steps_for(T, h)[:, None, :]
+    return np.concatenate([T[:, None], T[:, None] + E, T[:, None] - E], axis=1).reshape(-1, P)
+
+
+def central_differences(values, T, h):
+    N, P = np.asarray(T).shape
+    V = values.reshape(N, 2 * P + 1, -1)
+    d = (V[:, 1 : P + 1] - V[:, P + 1 :]) / (2 * steps_for(T, h))[:, :, None]
+    return d.transpose(0, 2, 1)  # (case, output, parameter)
+
+
+def relative_error(J, J_ref):
+    """Per case and output: max over parameters of |J - J_ref|, relative to that output's gradient
+    (floored at 1e-3 of the case's largest entry, for outputs that are identically ~0)."""
+    row = np.max(np.abs(J_ref), axis=-1)
+    case = np.max(np.abs(J_ref), axis=(1, 2))[:, None]
+    return np.max(np.abs(J - J_ref), axis=-1) / np.maximum(np.maximum(row, 1e-3 * case), 1e-300)
+
+
+def report(err, names, what):
+    i, j = np.unravel_index(np.argmax(err), err.shape)
+    return f"{what}: worst relative error {err[i, j]:.3g} (case {i}, output {names[j]})"
+
+
+def assert_gradients(J_fwd, J_rev, J_fd, names, rtol):
+    assert np.all(np.isfinite(J_fwd)) and np.all(np.isfinite(J_rev))
+    # forward and reverse mode agree to rounding
+    e_modes = relative_error(J_rev, J_fwd)
+    assert np.max(e_modes) <= 1e-9, report(e_modes, names, "reverse vs forward")
+    e_fwd = relative_error(J_fwd, J_fd)
+    assert np.max(e_fwd) <= rtol, report(e_fwd, names, "forward mode vs finite differences")
+    e_rev = relative_error(J_rev, J_fd)
+    assert np.max(e_rev) <= rtol, report(e_rev, names, "reverse mode vs finite differences")
+
+
+# --------------------------------------------------------------------------------------------------
+# Random contacts away from regime switches
+
+
+def random_coefficient(rng, rule_cls):
+    if rule_cls is Ivanov:
+        k = rng.uniform(-0.9, 0.95)
+        return k if abs(k) > 0.05 else 0.5
+    return rng.uniform(0.05, 0.95)
+
+
+def random_planar_cases(rng, rule_cls, n):
+    cases = []
+    for _ in range(n):
+        C = random_spd(rng, 2)
+        v = random_approach(rng, 2)
+        mu = float(np.exp(rng.uniform(np.log(0.05), np.log(2.0))))
+        cases.append(pack(mu, random_coefficient(rng, rule_cls), v, C))
+    return np.array(cases)
+
+
+def planar_stop(theta):
+    """Where the initial slip of a planar contact would stop, on the path extended past the end
+    (inf if it never does), and the margin of the stick condition |K^-1 c| <= mu."""
+    mu, _, vt, _, K, c, _ = theta
+    theta_t = np.sign(vt)
+    rate = (K * -mu * theta_t + c) * theta_t
+    stop = abs(vt) / -rate if rate < 0 else np.inf
+    return stop, abs(abs(c / K) - mu) / mu
+
+
+def away_from_switches(theta, values, fl, names, margin):
+    """No milestone within `margin` (relative to I2) of where slip stops; the stick condition not
+    within `margin` of equality; initial slip not small; the regime the same at every stencil
+    point (fl: flags of the case's stencil rows)."""
+    out = dict(zip(names, values[0]))
+    p2 = out["p_end"]
+    if not np.all(fl == fl[0]) or not np.all(fl[:, 4] == 1):
+        return False
+    stop, stick_margin = planar_stop(theta)
+    if abs(theta[2]) < margin * np.hypot(theta[2], theta[3]) or stick_margin < margin:
+        return False
+    if np.isfinite(stop):
+        for p in (out["p_compression"], out["p_min_energy"], p2):
+            if abs(stop - p) < margin * p2:
+                return False
+    return True
+
+
+def stratified(indices, regimes, n):
+    """`n` of `indices`, drawn in turn from each regime (rows of `regimes`) so that rare paths (slip
+    reversal) are represented."""
+    groups = {}
+    for i in indices:
+        groups.setdefault(tuple(regimes[i]), []).append(i)
+    chosen = []
+    while len(chosen) < n and any(groups.values()):
+        for key in sorted(groups):
+            if groups[key] and len(chosen) < n:
+                chosen.append(groups[key].pop(0))
+    assert len(chosen) == n, f"only {len(chosen)} usable random cases"
+    return sorted(chosen)
+
+
+def select_planar(rng, rule_cls, n, margin=1e-2, h=1e-5):
+    """`n` random planar contacts away from switches (screened at the nominal values of `ROWS`
+    candidates), the forward-mode Jacobians at them and the values at their stencil points."""
+    f = contact_fn(rule_cls, 2)
+    names = output_names(2)
+    candidates = random_planar_cases(rng, rule_cls, ROWS)
+    _, values, fl = forward(f, candidates)
+    keep = [
+        i
+        for i in range(len(candidates))
+        if away_from_switches(candidates[i], values[i : i + 1], fl[i : i + 1], names, margin)
+    ]
+    keep = stratified(keep, fl[:, :3], n)
+    T = candidates[keep]
+    J, values, fl = forward(f, stencil(T, h))
+    P = T.shape[1]
+    fl = fl.reshape(n, 2 * P + 1, -1)
+    # the regime is the same at every stencil point
+    assert np.all(fl == fl[:, :1]), "a stencil crosses a regime switch"
+    return T, fl[:, 0], J.reshape(n, 2 * P + 1, -1, P)[:, 0], values
+
+
+# --------------------------------------------------------------------------------------------------
+# Planar closed form: 4 rules x 32 cases
+
+
+@pytest.mark.parametrize("rule_cls", RULES, ids=lambda r: r.name)
+def test_planar_closed_form_gradients(rule_cls):
+    rng = np.random.default_rng(100 + RULES.index(rule_cls))
+    h = 1e-5
+    T, regime, J_fwd, values = select_planar(rng, rule_cls, 32, h=h)
+    # every planar path is represented: slip throughout, stick, reversal
+    stuck, reversed_, stopped = regime[:, 0] == 1, regime[:, 1] == 1, regime[:, 2] == 1
+    assert np.sum(~stopped) >= 3 and np.sum(stuck) >= 3 and np.sum(reversed_) >= 2, regime
+    assert not np.any(regime[:, 3]), "the planar closed form never integrates"
+    J_rev = reverse(contact_fn(rule_cls, 2), T)
+    J_fd = central_differences(values, T, h)
+    assert_gradients(J_fwd, J_rev, J_fd, output_names(2), rtol=1e-6)
+
+
+def test_reverse_mode_on_the_papers_rod():
+    # Section 3.2: the rod, mu = 1, e = 0.8: I2 = 27/35 (the collision ends in stick). Reverse mode
+    # (jax.jacrev: jax.grad of each output) against central differences.
+    theta = pack(1.0, 0.8, [0.6, -1.0], [[4.0, -3.0], [-3.0, 4.0]])
+    f = contact_fn(Newton, 2)
+    J_rev = reverse(f, theta[None])
+    h = 1e-6
+    J_fwd, values, _ = forward(f, stencil(theta[None], h))
+    assert dict(zip(output_names(2), values[0]))["p_end"] == pytest.approx(27 / 35, rel=1e-12)
+    J_fd = central_differences(values, theta[None], h)
+    e = relative_error(J_rev, J_fd)
+    assert np.max(e) <= 1e-6, report(e, output_names(2), "reverse mode vs finite differences")
+
+
+# --------------------------------------------------------------------------------------------------
+# Regime switches and degenerate data: finite, and one of the one-sided derivatives
+
+
+def one_sided(f, X, h):
+    """Forward and backward one-sided differences at every row of X: (case, output, parameter)."""
+    T = np.asarray(X, float)
+    N, P = T.shape
+    E = np.eye(P)[None] * steps_for(T, h)[:, None, :]
+    rows = np.concatenate([T[:, None], T[:, None] + E, T[:, None] - E], axis=1).reshape(-1, P)
+    J, values, _ = forward(f, rows)
+    V = values.reshape(N, 2 * P + 1, -1)
+    right = (V[:, 1 : P + 1] - V[:, :1]) / steps_for(T, h)[:, :, None]
+    left = (V[:, :1] - V[:, P + 1 :]) / steps_for(T, h)[:, :, None]
+    J = J.reshape(N, 2 * P + 1, -1, P)[:, 0]
+    return J, right.transpose(0, 2, 1), left.transpose(0, 2, 1), V[:, 0]
+
+
+def assert_one_sided(J, right, left, names, rtol=1e-5):
+    """Each partial derivative equals the right or the left one-sided difference."""
+    scale = np.maximum(np.abs(right), np.abs(left)) + 1e-3 * np.max(np.abs(right))
+    ok = (np.abs(J - right) <= rtol * scale) | (np.abs(J - left) <= rtol * scale)
+    bad = np.argwhere(~ok)
+    assert ok.all(), [
+        (int(c), names[o], int(p), J[c, o, p], right[c, o, p], left[c, o, p]) for c, o, p in bad[:5]
+    ]
+
+
+def stick_at_end_cases():
+    """Planar contacts where the collision ends exactly where slip stops (Poisson: I2 = p_stick)."""
+    cases = []
+    rng = np.random.default_rng(7)
+    for _ in range(1000):
+        if len(cases) == 4:
+            break
+        K, c, cnn = 3.0 + rng.uniform(0, 1), rng.uniform(-0.5, 0.5), 1.0 + rng.uniform(0, 0.5)
+        mu = 0.6
+        vt, vn = rng.uniform(1.2, 3.0), -1.0
+        rate = -mu * K + c  # slip along +t: d V_t / dp
+        stop = vt / -rate
+        b_n = cnn - mu * c  # d V_n / dp in slip
+        p1 = -vn / b_n
+        kappa = stop / p1 - 1.0  # Poisson's end at the stop
+        if 0.1 < kappa < 0.9 and abs(c / K) < mu:
+            cases.append(pack(mu, kappa, [vt, vn], [[K, c], [c, cnn]]))
+    assert len(cases) == 4
+    return np.array(cases)
+
+
+def stick_at_compression_end_cases():
+    """Planar contacts whose slip stops exactly at the end of compression (trap 10): there
+    V_n = V_tau = 0, so I1 = I0 = p_stick."""
+    cases = []
+    for K, c, cnn, mu in (
+        (3.5, 0.2, 1.0, 0.5),
+        (2.0, -0.3, 1.5, 0.8),
+        (2.5, 0.1, 1.2, 0.3),
+        (3.0, -0.5, 2.0, 1.0),
+        (1.5, 0.4, 0.8, 0.9),
+        (4.0, 0.0, 1.0, 0.2),
+    ):
+        b_n = cnn - mu * c
+        vt = (mu * K - c) / b_n  # |d V_t / dp| times p1 = -V_n- / b_n, with V_n- = -1
+        cases.append(pack(mu, 0.7, [vt, -1.0], [[K, c], [c, cnn]]))
+    return np.array(cases)
+
+
+def test_gradients_at_stick_exactly_at_the_end_are_one_sided():
+    names = output_names(2)
+    X = stick_at_end_cases()
+    f = contact_fn(Poisson, 2)
+    J, right, left, values = one_sided(f, X, 1e-7)
+    assert np.all(np.isfinite(J))
+    out = dict(zip(names, values.T))
+    np.testing.assert_allclose(out["p_stick"], out["p_end"], rtol=1e-12)
+    # the switch is real: the two sides differ
+    assert np.max(np.abs(right - left)) > 1e-2
+    assert_one_sided(J, right, left, names)
+    # reverse mode equally finite and equal to forward mode
+    J_rev = reverse(f, X)
+    assert np.all(np.isfinite(J_rev))
+    np.testing.assert_allclose(J_rev, J, rtol=1e-9, atol=1e-12)
+
+
+def test_gradients_at_stick_exactly_at_the_end_of_compression():
+    # Trap 10: every field except p_min_energy has a one-sided gradient here; p_min_energy is the
+    # xfail test below (a core bug).
+    names = output_names(2)
+    X = stick_at_compression_end_cases()
+    f = contact_fn(Newton, 2)
+    J, right, left, values = one_sided(f, X, 1e-7)
+    assert np.all(np.isfinite(J))
+    out = dict(zip(names, values.T))
+    np.testing.assert_allclose(out["p_stick"], out["p_compression"], rtol=1e-12)
+    np.testing.assert_allclose(out["p_min_energy"], out["p_compression"], rtol=1e-12)
+    assert np.max(np.abs(right - left)) > 1e-2
+    others = [i for i, n in enumerate(names) if n != "p_min_energy"]
+    assert_one_sided(J[:, others], right[:, others], left[:, others], [names[i] for i in others])
+    J_rev = reverse(f, X)
+    assert np.all(np.isfinite(J_rev))
+    np.testing.assert_allclose(J_rev, J, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "core bug (_closed_form.find_increasing_root / first_of): when slip stops exactly at the "
+        "end of compression, rounding can put I0 at offset 0 of the stick phase, where "
+        "`where(f_a >= 0, 0, -f_a / slope)` takes the constant branch: the gradient of "
+        "p_min_energy keeps d p_stick but drops d Z(p_stick), and equals neither one-sided "
+        "derivative (e.g. d/dmu: -0.605 against 0 and -0.335)"
+    ),
+)
+def test_gradient_of_p_min_energy_when_slip_stops_at_the_end_of_compression():
+    names = output_names(2)
+    X = stick_at_compression_end_cases()
+    J, right, left, _ = one_sided(contact_fn(Newton, 2), X, 1e-7)
+    i = names.index("p_min_energy")
+    assert_one_sided(J[:, i : i + 1], right[:, i : i + 1], left[:, i : i + 1], [names[i]])
+
+
+def test_gradients_never_nan_planar():
+    """V_tau- = 0, mu = 0 (as data), a coefficient of 0, grazing impacts (V_n- = -1e-9),
+    normal incidence on a coupled contact: finite values and gradients, every rule."""
+    C = [[3.0, 0.4], [0.4, 1.2]]
+    rows = [
+        pack(0.5, 0.6, [0.0, -1.0], C),  # no initial slip, stick possible
+        pack(0.1, 0.6, [0.0, -1.0], C),  # no initial slip, stick impossible: slip starts
+        pack(0.0, 0.6, [0.7, -1.0], C),  # mu = 0 as data
+        pack(0.0, 0.6, [0.0, -1.0], C),  # mu = 0 and no slip
+        pack(0.5, 0.0, [0.7, -1.0], C),  # coefficient 0: ends at the anchor (trap 8)
+        pack(0.5, 0.6, [0.7, -1e-9], C),  # grazing
+        pack(0.05, 0.6, [1.0, -1e-9], C),  # grazing, slip throughout
+        pack(2.0, 0.6, [1e-12, -1.0], C),  # almost no slip
+    ]
+    for rule_cls in RULES:
+        f = contact_fn(rule_cls, 2)
+        J, values, fl = forward(f, np.array(rows))
+        assert np.all(fl[:, 4] == 1), rule_cls
+        assert np.all(np.isfinite(values)), rule_cls
+        assert np.all(np.isfinite(J)), rule_cls
+        J_rev = reverse(f, np.array(rows))
+        assert np.all(np.isfinite(J_rev)), rule_cls
+        np.testing.assert_allclose(J_rev, J, rtol=1e-6, atol=1e-6 * np.max(np.abs(J)))
+
+
+def test_mu_zero_gradient_is_the_right_derivative():
+    # mu >= 0: at mu = 0 the derivative is the one-sided one from the right.
+    C = [[3.0, 0.4], [0.4, 1.2]]
+    X = np.array([pack(0.0, 0.6, [0.7, -1.0], C)])
+    for rule_cls in (Newton, Ivanov):
+        f = contact_fn(rule_cls, 2)
+        J, right, _, _ = one_sided(f, X, 1e-7)
+        scale = np.max(np.abs(right[:, :, 0])) + 1e-12
+        np.testing.assert_allclose(J[:, :, 0], right[:, :, 0], atol=1e-5 * scale)
+
+
+# --------------------------------------------------------------------------------------------------
+# The integrated 3-D path (diffrax with events): 4 rules x 8 cases
+
+
+# A contact whose turning slip stops and resumes along theta0 (3.6), from tests/test_slip_ode.py:
+# stopping with stick impossible is not generic in 3-D, so resumed-slip cases are perturbations of it.
+RESUME = (
+    [
+        [1.366412345341455, -1.1121727887710569, 0.7080963754178039],
+        [-1.1121727887710569, 2.133483100840789, 0.4238098325746632],
+        [0.7080963754178039, 0.4238098325746632, 2.601571132828549],
+    ],
+    [-0.3242863515539307, -0.06750132891287158, -0.7414503228988529],
+    1.1266569943599634,
+)
+
+
+def random_3d_cases(rng, rule_cls, n):
+    cases = []
+    for i in range(n):
+        if i % 3 == 0:  # near RESUME: turning slip that stops, then resumes
+            C0, v0, mu0 = (np.asarray(x) for x in RESUME)
+            A = rng.normal(size=(3, 3)) * 0.03
+            C = C0 + 0.5 * (A + A.T)
+            v = v0 * (1 + rng.uniform(-0.05, 0.05, size=3))
+            mu = mu0 * (1 + rng.uniform(-0.05, 0.05))
+        else:
+            C = random_spd(rng, 3)
+            v = random_approach(rng, 3)
+            mu = rng.uniform(0.03, 0.15) if i % 3 == 1 else rng.uniform(0.2, 1.5)
+        cases.append(pack(mu, random_coefficient(rng, rule_cls), v, C))
+    return np.array(cases)
+
+
+def ode_margins_ok(theta, values, fl, names, margin):
+    out = dict(zip(names, values))
+    if not (fl[3] == 1 and fl[4] == 1):
+        return False
+    mu, _, v, C = unpack(jnp.asarray(theta), 3)
+    C = np.asarray(C)
+    r = np.linalg.norm(np.linalg.solve(C[:2, :2], C[:2, 2]))
+    if abs(r - float(mu)) < margin * float(mu):
+        return False
+    p2, ps = out["p_end"], out["p_stick"]
+    if fl[2]:  # slip stopped before the end
+        for p in (out["p_compression"], out["p_min_energy"], p2):
+            if abs(ps - p) < margin * p2:
+                return False
+    return True
+
+
+def ode_fn(rule_cls, mode):
+    """The integrated path's function: forward mode needs diffrax.ForwardMode()."""
+    extra = dict(adjoint=dfx.ForwardMode()) if mode == "forward" else {}
+    return contact_fn(rule_cls, 3, **ODE_OPTIONS, **extra)
+
+
+@pytest.fixture(scope="module")
+def ode_cases():
+    """For each rule, 8 random 3-D contacts with turning slip away from regime switches (screened
+    from `ROWS_3D` candidates), the forward-mode Jacobians and central differences (h = 1e-4)."""
+    h = 1e-4
+    names = output_names(3)
+    out = {}
+    for rule_cls in RULES:
+        rng = np.random.default_rng(300 + RULES.index(rule_cls))
+        cands = random_3d_cases(rng, rule_cls, ROWS_3D)
+        f = ode_fn(rule_cls, "forward")
+        _, values, fl = forward(f, cands)
+        keep = [
+            i for i in range(len(cands)) if ode_margins_ok(cands[i], values[i], fl[i], names, 1e-2)
+        ]
+        keep = stratified(keep, fl[:, :3], 8)
+        T = cands[keep]
+        J, values, fl = forward(f, stencil(T, h))
+        P = T.shape[1]
+        fl = fl.reshape(len(T), 2 * P + 1, -1)
+        assert np.all(fl == fl[:, :1]), "a stencil crosses a regime switch"
+        J = J.reshape(len(T), 2 * P + 1, -1, P)[:, 0]
+        out[rule_cls] = (T, J, central_differences(values, T, h), fl[:, 0])
+    return out
+
+
+@pytest.mark.parametrize("rule_cls", RULES, ids=lambda r: r.name)
+def test_ode_path_forward_mode(ode_cases, rule_cls):
+    T, J_fwd, J_fd, regime = ode_cases[rule_cls]
+    assert np.all(regime[:, 3] == 1), "every case integrates a turning slip phase"
+    names = output_names(3)
+    assert np.all(np.isfinite(J_fwd))
+    e = relative_error(J_fwd, J_fd)
+    assert np.max(e) <= 1e-4, report(e, names, "forward mode vs finite differences")
+
+
+def test_ode_cases_cover_every_3d_path(ode_cases):
+    regime = np.concatenate([r for _, _, _, r in ode_cases.values()])
+    stuck, reversed_, stopped = regime[:, 0] == 1, regime[:, 1] == 1, regime[:, 2] == 1
+    assert np.sum(~stopped) >= 3, "turning slip throughout"
+    assert np.sum(stuck) >= 3, "turning slip, then stick"
+    assert np.sum(reversed_) >= 2, "turning slip, then resumed slip (3.6)"
+
+
+def _reverse_mode_check(ode_cases, rule_cls):
+    # Reverse mode through diffrax's default adjoint (RecursiveCheckpointAdjoint), with events.
+    T, J_fwd, J_fd, _ = ode_cases[rule_cls]
+    J_rev = reverse(ode_fn(rule_cls, "reverse"), T)
+    names = output_names(3)
+    e = relative_error(J_rev, J_fd)
+    assert np.max(e) <= 1e-4, report(e, names, "reverse mode vs finite differences")
+    e2 = relative_error(J_rev, J_fwd)
+    assert np.max(e2) <= 1e-7, report(e2, names, "reverse vs forward mode")
+
+
+def test_ode_path_reverse_mode(ode_cases):
+    # Compiling the reverse pass through the three slip-phase solves is the costliest step of this
+    # file (tens of seconds); it is shared by every rule, so the other rules are cheap but slow-marked.
+    _reverse_mode_check(ode_cases, Ivanov)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("rule_cls", (Newton, Poisson, Stronge), ids=lambda r: r.name)
+def test_ode_path_reverse_mode_other_rules(ode_cases, rule_cls):
+    _reverse_mode_check(ode_cases, rule_cls)
+
+
+def test_gradients_never_nan_3d():
+    """3-D: V_tau- = 0, mu = 0 as data, grazing turning slip, a slip direction that cannot turn
+    (closed form inside the integrating path's graph): finite values and gradients."""
+    C = np.array([[2.0, 0.3, 0.2], [0.3, 1.5, 0.1], [0.2, 0.1, 1.0]])
+    rows = np.array(
+        [
+            pack(0.5, 0.6, [0.0, 0.0, -1.0], C),
+            pack(0.05, 0.6, [0.0, 0.0, -1.0], C),
+            pack(0.0, 0.6, [0.5, 0.3, -1.0], C),
+            pack(0.5, 0.6, [0.5, 0.3, -1e-9], C),
+            pack(0.3, 0.6, [0.5, 0.0, -1.0], np.diag([2.0, 2.0, 1.0])),
+        ]
+    )
+    J, values, fl = forward(ode_fn(Ivanov, "forward"), rows)
+    assert np.all(fl[:, 4] == 1)
+    assert np.all(np.isfinite(values)) and np.all(np.isfinite(J))
+    assert fl[3, 3] == 1, "the grazing case integrates"
+    assert not np.any(fl[[0, 1, 2, 4], 3]), "the others take the closed form"
+    J_rev = reverse(ode_fn(Ivanov, "reverse"), rows)
+    assert np.all(np.isfinite(J_rev))
+
+
+# --------------------------------------------------------------------------------------------------
+# Sphere observables: 4 rules x 25 cases
+#
+# theta = (mu, coefficient, angle, speed, spin, radius, inertia factor J / (m R^2)): the approach
+# (v_minus) and the body (C = diag(1/m + R^2/J, 1/m)). The outputs are the five observables and ten
+# fields of the sphere's contact solution: 7 parameters and 15 outputs like the planar contact
+# above, so the batched derivatives of the planar solve are compiled once for both.
+
+OBS = (
+    "normal_cor",
+    "tangential_cor",
+    "loss_coefficient",
+    "rebound_spin_rad_s",
+    "rebound_angle_deg",
+)
+SPHERE_OUTPUTS = OBS + (
+    "impulse_t",
+    "impulse_n",
+    "v_plus_t",
+    "v_plus_n",
+    "energy_change",
+    "normal_work",
+    "p_compression",
+    "p_min_energy",
+    "p_end",
+    "coefficient_ivanov",
+)
+
+
+def observables_fn(rule_cls, mass):
+    def f(theta):
+        mu, k, angle, speed, spin, radius, factor = theta
+        o = sphere_rebound(
+            angle,
+            speed,
+            mu=mu,
+            rule=rule_cls(k),
+            radius=radius,
+            mass=mass,
+            inertia=factor * mass * radius * radius,
+            spin=spin,
+            throw=False,
+        )
+        sol = o.solution
+        out = jnp.concatenate(
+            [
+                jnp.stack([o.get(q) for q in OBS]),
+                sol.impulse,
+                sol.v_plus,
+                jnp.stack(
+                    [
+                        sol.energy_change,
+                        sol.normal_work,
+                        sol.p_compression,
+                        sol.p_min_energy,
+                        sol.p_end,
+                        sol.coefficients.ivanov,
+                    ]
+                ),
+            ]
+        )
+        return out, flags(sol)
+
+    return f
+
+
+def random_sphere_cases(rng, rule_cls, n):
+    rows = []
+    for _ in range(n):
+        speed = rng.uniform(0.5, 10.0)
+        radius = rng.uniform(1e-3, 0.05)
+        rows.append(
+            [
+                rng.uniform(0.05, 0.8),
+                random_coefficient(rng, rule_cls),
+                rng.uniform(3.0, 85.0),
+                speed,
+                rng.uniform(-0.3, 0.3) * speed / radius,
+                radius,
+                rng.uniform(0.3, 0.7),
+            ]
+        )
+    return np.array(rows)
+
+
+@pytest.mark.parametrize("rule_cls", RULES, ids=lambda r: r.name)
+def test_observable_gradients(rule_cls):
+    rng = np.random.default_rng(500 + RULES.index(rule_cls))
+    h = 1e-6
+    f = observables_fn(rule_cls, mass=0.05)
+    cands = random_sphere_cases(rng, rule_cls, 32)
+    J, values, fl = forward(f, stencil(cands, h))
+    P = cands.shape[1]
+    N = len(cands)
+    values3 = values.reshape(N, 2 * P + 1, -1)
+    fl3 = fl.reshape(N, 2 * P + 1, -1)
+    # away from the slip/stick switch: the regime is the same at every stencil point
+    keep = [i for i in range(N) if np.all(fl3[i] == fl3[i, 0]) and np.all(fl3[i, :, 4] == 1)][:25]
+    assert len(keep) == 25
+    regime = fl3[keep, 0]
+    assert np.sum(regime[:, 0] == 1) >= 3 and np.sum(regime[:, 2] == 0) >= 3
+    T = cands[keep]
+    J_fwd = J.reshape(N, 2 * P + 1, -1, P)[keep, 0]
+    J_fd = central_differences(values3[keep].reshape(-1, values.shape[-1]), T, h)
+    J_rev = reverse(f, T)
+    assert_gradients(J_fwd, J_rev, J_fd, SPHERE_OUTPUTS, rtol=1e-6)
+
+
+def test_observable_gradients_never_nan():
+    """Normal incidence with and without spin, mu = 0, a coefficient of 0, grazing, and backspin
+    that brings the contact point to rest (V_tau- = 0)."""
+    rows = np.array(
+        [
+            [0.3, 0.7, 0.0, 3.0, 0.0, 0.01, 0.4],  # head-on: tangential_cor is NaN
+            [0.3, 0.7, 0.0, 3.0, 50.0, 0.01, 0.4],  # head-on with spin
+            [0.0, 0.7, 40.0, 3.0, 0.0, 0.01, 0.4],  # mu = 0
+            [0.3, 0.0, 40.0, 3.0, 0.0, 0.01, 0.4],  # coefficient 0
+            [0.3, 0.7, 89.99, 3.0, 0.0, 0.01, 0.4],  # grazing
+            [0.3, 0.7, 30.0, 3.0, 150.0, 0.01, 0.4],  # contact point at rest tangentially
+        ]
+    )
+    for rule_cls in RULES:
+        f = observables_fn(rule_cls, mass=0.05)
+        J, values, fl = forward(f, rows)
+        assert np.all(fl[:, 4] == 1)
+        finite = np.isfinite(values)
+        assert not finite[0, 1] and not finite[1, 1], "tangential_cor is undefined head-on"
+        finite[0:2, 1] = True
+        assert finite.all(), (rule_cls, values)
+        assert np.all(np.isfinite(J)), rule_cls
+        J_rev = reverse(f, rows)
+        assert np.all(np.isfinite(J_rev)), rule_cls
