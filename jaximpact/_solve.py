@@ -35,8 +35,9 @@ def default_tolerances(dtype) -> dict[str, float]:
 
 
 def default_solver(dtype) -> dfx.AbstractAdaptiveSolver:
-    """Dopri8 in float64 (about 4x fewer steps than Tsit5 at rtol 1e-10, half the time); Tsit5 in
-    float32, where an 8th-order method has nothing to gain."""
+    """Dopri8 in float64 (about 4x fewer steps than Tsit5 at rtol 1e-10, measured on random turning
+    contacts; its error at a given rtol is larger, see benchmarks/README.md); Tsit5 in float32, where
+    an 8th-order method has nothing to gain."""
     return dfx.Dopri8() if jnp.dtype(dtype) == jnp.float64 else dfx.Tsit5()
 
 
@@ -350,7 +351,12 @@ def _solve_path(C, v, mu, rule, opts, choice, opts_stiff, stiff_mode):
         eps = jnp.finfo(C.dtype).eps
         turning = turn_rate(C, v, mu) > 64 * eps * jnp.trace(C) * vscale
         use = can_integrate & turning
-    cf = closed_form_path(C, v, mu, rule)
+    # A 3-D slip below the stick threshold is not integrated; its direction would still turn, so
+    # the closed form must not hold it fixed for the whole collision: it starts from no slip (an
+    # error of the order of the threshold, as the integrated path's closure).
+    tiny = (~can_integrate) & (mu > 0) & (dim == 3)
+    v_cf = jnp.where(tiny, v.at[:-1].set(0.0), v)
+    cf = closed_form_path(C, v_cf, mu, rule)
     # An ill-conditioned C makes the slip phase stiff (time scales 1 / eig(C)): explicit solvers then
     # need ~cond(C) steps. Above STIFF_CONDITION the implicit `stiff_solver` takes over. With concrete
     # data only the branch needed is built; traced (jit, vmap) both are, each zero-length on the rows

@@ -548,8 +548,11 @@ def test_ode_cases_cover_every_3d_path(ode_cases):
     assert np.sum(reversed_) >= 2, "turning slip, then resumed slip (3.6)"
 
 
-def _reverse_mode_check(ode_cases, rule_cls):
+@pytest.mark.parametrize("rule_cls", RULES, ids=lambda r: r.name)
+def test_ode_path_reverse_mode(ode_cases, rule_cls):
     # Reverse mode through diffrax's default adjoint (RecursiveCheckpointAdjoint), with events.
+    # Compiling this reverse pass through the three slip-phase solves is the costliest step of the
+    # file (about 35 s on 2 cores); it is compiled once and shared by every rule.
     T, J_fwd, J_fd, _ = ode_cases[rule_cls]
     J_rev = reverse(ode_fn(rule_cls, "reverse"), T)
     names = output_names(3)
@@ -557,18 +560,6 @@ def _reverse_mode_check(ode_cases, rule_cls):
     assert np.max(e) <= 1e-4, report(e, names, "reverse mode vs finite differences")
     e2 = relative_error(J_rev, J_fwd)
     assert np.max(e2) <= 1e-7, report(e2, names, "reverse vs forward mode")
-
-
-def test_ode_path_reverse_mode(ode_cases):
-    # Compiling the reverse pass through the three slip-phase solves is the costliest step of this
-    # file (tens of seconds); it is shared by every rule, so the other rules are cheap but slow-marked.
-    _reverse_mode_check(ode_cases, Ivanov)
-
-
-@pytest.mark.slow
-@pytest.mark.parametrize("rule_cls", (Newton, Poisson, Stronge), ids=lambda r: r.name)
-def test_ode_path_reverse_mode_other_rules(ode_cases, rule_cls):
-    _reverse_mode_check(ode_cases, rule_cls)
 
 
 def test_gradients_never_nan_3d():

@@ -134,3 +134,13 @@ def test_zero_coefficient_and_no_impact_gradients_finite():
         )
     )(0.3)
     assert float(g) == 0.0  # resting contact: no impact, identity
+
+
+def test_slip_below_stick_threshold_is_continuous_with_no_slip():
+    # a 3-D slip too small to integrate starts from no slip: no O(1) jump as it shrinks (found by the
+    # notebook session: the closed form used to hold the tiny direction fixed)
+    C = np.array([[4.1546, -0.3295, 2.2995], [-0.3295, 4.6474, -1.6132], [2.2995, -1.6132, 3.198]])
+    ref = np.asarray(ji.solve(C, np.array([0.0, 0.0, -1.0]), mu=0.4, rule=ji.Newton(0.5)).impulse)
+    for eps in (1e-9, 1e-11, 1e-13):
+        s = ji.solve(C, np.array([eps, 0.0, -1.0]), mu=0.4, rule=ji.Newton(0.5))
+        assert np.max(np.abs(np.asarray(s.impulse) - ref)) < 10 * max(eps, 1e-12)
