@@ -39,22 +39,10 @@ def _jsonable(x):
 
 def solution_to_dict(sol) -> dict:
     """A [`jaximpact.Solution`][] of one contact as a JSON-ready dict."""
-    from ._solution import status_message, status_name
+    from ._solution import SCALAR_FIELDS, status_message, status_name
 
     out = {}
-    for name in (
-        "impulse",
-        "v_plus",
-        "energy_change",
-        "energy_change_integral",
-        "normal_work",
-        "p_compression",
-        "p_min_energy",
-        "p_end",
-        "p_stick",
-        "stuck",
-        "reversed",
-    ):
+    for name in ("impulse", "v_plus", *SCALAR_FIELDS):
         out[name] = _jsonable(getattr(sol, name))
     out["coefficients"] = {k: _jsonable(v) for k, v in sol.coefficients.as_dict().items()}
     out["status"] = status_name(sol.status_code)

@@ -54,6 +54,20 @@ def status_message(code) -> str:
     return Status[getattr(Status, status_name(code))]
 
 
+#: The per-contact scalar fields of a `Solution`, in the order tables and JSON list them.
+SCALAR_FIELDS: tuple[str, ...] = (
+    "energy_change",
+    "energy_change_integral",
+    "normal_work",
+    "p_compression",
+    "p_min_energy",
+    "p_end",
+    "p_stick",
+    "stuck",
+    "reversed",
+)
+
+
 class Coefficients(eqx.Module):
     """The four definitions of the coefficient of restitution evaluated on one collision.
 

@@ -59,7 +59,7 @@ import numpy as np
 from ._closed_form import safe_norm, turn_rate
 from ._observables import OBSERVABLES, sphere_rebound
 from ._restitution import RULES
-from ._solution import STATUS_NAMES
+from ._solution import SCALAR_FIELDS, STATUS_NAMES
 from ._solve import solve
 
 __all__ = [
@@ -268,17 +268,7 @@ def _solution_columns(sol, comps, I=None, v_plus=None) -> dict:
         out[f"impulse_{c}"] = I[i]
     for i, c in enumerate(comps):
         out[f"v_plus_{c}"] = v_plus[i]
-    for name in (
-        "energy_change",
-        "energy_change_integral",
-        "normal_work",
-        "p_compression",
-        "p_min_energy",
-        "p_end",
-        "p_stick",
-        "stuck",
-        "reversed",
-    ):
+    for name in SCALAR_FIELDS:
         out[name] = getattr(sol, name)
     for name, value in sol.coefficients.as_dict().items():
         out[f"coef_{name}"] = value
@@ -979,15 +969,7 @@ def _output_names(scene_kind, comps, with_loss):
         names.append("loss_coefficient")
     names += [f"impulse_{c}" for c in comps] + [f"v_plus_{c}" for c in comps]
     names += [
-        "energy_change",
-        "energy_change_integral",
-        "normal_work",
-        "p_compression",
-        "p_min_energy",
-        "p_end",
-        "p_stick",
-        "stuck",
-        "reversed",
+        *SCALAR_FIELDS,
         "coef_newton",
         "coef_poisson",
         "coef_stronge",
