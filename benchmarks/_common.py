@@ -203,6 +203,35 @@ def compile_fn(fn: Callable, *args):
     return compiled, dt
 
 
+def compile_many(fns: dict[str, Callable], *args, workers: int = 2) -> dict[str, tuple[Any, float]]:
+    """`compile_fn` for several functions of the same arguments, traced one after the other (Python)
+    and compiled `workers` at a time in threads (XLA compiles outside the GIL, mostly on one core).
+    Returns `{name: (compiled, compile_seconds)}`; each time is that program's own lowering plus
+    compilation, measured while another program may be compiling (so on a 2-core machine with 2
+    workers, up to about 2x its compile time alone)."""
+    import concurrent.futures as cf
+
+    import jax
+
+    lowered = {}
+    for k, f in fns.items():
+        t0 = time.perf_counter()
+        lowered[k] = (jax.jit(f).lower(*args), time.perf_counter() - t0)
+
+    def comp(k):
+        t0 = time.perf_counter()
+        c = lowered[k][0].compile()
+        return c, lowered[k][1] + time.perf_counter() - t0
+
+    # longest first (reverse mode compiles slowest): the pool then finishes together
+    order = sorted(fns, key=lambda k: ("grad" not in k and "rev" not in k, k))
+    with cf.ThreadPoolExecutor(max_workers=workers) as pool:
+        futs = {k: pool.submit(comp, k) for k in order}
+        out = {k: futs[k].result() for k in fns}
+    _COMPILE_TIMES.extend(t for _, t in out.values())
+    return out
+
+
 def time_call(
     call: Callable[[], Any], mode: Mode, repeats: int | None = None, budget_s: float | None = None
 ) -> dict[str, Any]:
@@ -387,7 +416,9 @@ def _with_alarm(seconds, fn, *a, **k):
         raise _Late
 
     old = signal.signal(signal.SIGALRM, handler)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
+    # re-armed every 50 ms: an alarm that lands in a callback which swallows exceptions (JAX's GC
+    # callback prints "Exception ignored" and goes on) is followed by another one
+    signal.setitimer(signal.ITIMER_REAL, seconds, 0.05)
     try:
         return fn(*a, **k)
     except _Late:
@@ -545,6 +576,32 @@ def compiled_cached(key, fn: Callable, args: tuple):
     return c, t, False
 
 
+def precompile(items: list[tuple[Any, Callable, tuple]], workers: int = 2) -> None:
+    """Fill `compiled_cached`'s cache for several `(key, fn, args)` at once: traced one after the
+    other, compiled `workers` at a time in threads (see `compile_many`)."""
+    todo = [(k, f, a) for k, f, a in items if k not in _COMPILED]
+    if not todo:
+        return
+    import concurrent.futures as cf
+
+    import jax
+
+    lowered = []
+    for k, f, a in todo:
+        t0 = time.perf_counter()
+        lowered.append((k, jax.jit(f).lower(*a), time.perf_counter() - t0))
+
+    def comp(item):
+        k, lo, t_lower = item
+        t0 = time.perf_counter()
+        return k, lo.compile(), t_lower + time.perf_counter() - t0
+
+    with cf.ThreadPoolExecutor(max_workers=workers) as pool:
+        for k, c, t in pool.map(comp, lowered):
+            _COMPILED[k] = (c, t)
+            _COMPILE_TIMES.append(t)
+
+
 SOLVERS = ("Tsit5", "Dopri5", "Dopri8")
 
 
@@ -552,42 +609,6 @@ def make_solver(name: str):
     import diffrax as dfx
 
     return getattr(dfx, name)()
-
-
-def _traced_tolerances_patch(rtol, atol, stick_tol):
-    """A context manager substituting traced tolerances into the `OdeOptions` that `solve` builds, so
-    that one compiled program serves every `rtol` (`solve` takes them as Python floats; every value
-    would otherwise be a new compilation). The harness checks that the result is identical to
-    `solve(rtol=...)` before using it (`check_traced_tolerances`)."""
-    import contextlib
-
-    import jaximpact._solve as S
-
-    @contextlib.contextmanager
-    def cm():
-        orig = S.OdeOptions
-
-        def factory(*a, **kw):
-            if a:
-                raise TypeError("OdeOptions called positionally: cannot substitute tolerances")
-            kw = dict(kw, rtol=rtol, atol=atol, stick_tol=stick_tol)
-            return orig(**kw)
-
-        S.OdeOptions = factory
-        try:
-            yield
-        finally:
-            S.OdeOptions = orig
-
-    return cm()
-
-
-def traced_stick_tol(rtol, atol):
-    """`solve`'s default stick threshold (`stick_threshold` in `_solve.py`: 10 rtol, never below
-    100 atol) for traced tolerances."""
-    import jax.numpy as jnp
-
-    return jnp.maximum(10.0 * rtol, 100.0 * atol)
 
 
 def _extra_solve_kw() -> dict:
@@ -623,19 +644,19 @@ def ode_fn(
     if traced:
 
         def f(C, v, mu, e, rtol, atol):
-            with _traced_tolerances_patch(rtol, atol, traced_stick_tol(rtol, atol)):
-                sol = solve(
-                    C,
-                    v,
-                    mu=mu,
-                    rule=Newton(e),
-                    rtol=1e-6,
-                    atol=1e-8,
-                    solver=s,
-                    max_steps=max_steps,
-                    throw=False,
-                    **solve_kw,
-                )
+            # `solve` takes the tolerances as data: one compiled program serves every rtol
+            sol = solve(
+                C,
+                v,
+                mu=mu,
+                rule=Newton(e),
+                rtol=rtol,
+                atol=atol,
+                solver=s,
+                max_steps=max_steps,
+                throw=False,
+                **solve_kw,
+            )
             return sol.impulse, sol.num_steps, sol.status_code
 
     else:

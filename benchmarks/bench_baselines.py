@@ -201,36 +201,23 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
     refd = reference_rows(C, v, mu, e, n_ref, shared, n_check=pick(mode, 1, 4, 12))
     ref, rows_ref = refd["impulse"], refd["rows"]
     tail = shared.get("tail_out")
-    check = None
-    if mode.smoke and tail is not None:
-        # no extra diffrax compilation in smoke mode: the batch-tail program's output
+    solver = "Dopri8"  # solve's float64 default
+    reuse = tail is not None and (
+        mode.smoke or (tail["n"] == n_batch and tail["solver"] == solver and tail["rtol"] == rtol)
+    )
+    if reuse:
+        # The batch-tail benchmark already timed this very program (`solve` at rtol 1e-9 on the
+        # same rows, one vmap, tolerances as data): its output and rate, not a second compilation.
         I_ode = tail["impulse"]
         rate_ode = tail["impacts_per_s"]
-        t_ode = {"note": "smoke: taken from bench_batch_tail"}
+        t_ode = {"note": "the plain N-row batch of bench_batch_tail (same rows, same program)"}
         solver = tail["solver"]
     else:
-        solver = "Dopri8"  # solve's float64 default
         g = jax.vmap(ode_fn(solver, traced=False, rtol=rtol))
         args = tuple(jnp.asarray(x) for x in (C, v, mu, e))
         t_ode, out = bench_jit(g, args, mode, repeats=pick(mode, 2, 3, 5))
         I_ode = np.asarray(out[0])
         rate_ode = n_batch / t_ode["median_s"]
-        if (
-            tail is not None
-            and tail["n"] == n_batch
-            and tail["solver"] == solver
-            and tail["rtol"] == rtol
-        ):
-            same = bool(
-                np.array_equal(I_ode, tail["impulse"])
-                and np.array_equal(np.asarray(out[1]), tail["steps"])
-            )
-            check = {
-                "identical": same,
-                "traced_impacts_per_s": tail["impacts_per_s"],
-                "public_impacts_per_s": rate_ode,
-            }
-            log(f"baselines: solve(rtol=1e-9) vs the traced-tolerance program: identical = {same}")
     err_ode = _rel_err(I_ode[rows_ref], ref)
     sc = {}
     for method in ("DOP853", "RK45") if not mode.smoke else ("DOP853",):
@@ -252,7 +239,6 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
         "n_reference_rows": n_ref,
         "reference_skipped_rows": refd["skipped_rows"],
         "reference_s_per_impact": shared["reference"]["s_per_impact"],
-        "traced_check": check,
         "jaximpact": {
             "impacts_per_s": rate_ode,
             "max_rel_err": float(err_ode.max()),

@@ -9,7 +9,8 @@ own, same rows, same process:
 - forward mode: `jax.jvp` with one tangent (one parameter) and `jax.jacfwd` (all three);
 - reverse mode: `jax.grad(L)` (all three).
 
-All programs are compiled first, then timed in interleaved rounds (each round times each program
+All programs are compiled first (two at a time, in threads: the compile times recorded are each
+program's own while another may be compiling), then timed in interleaved rounds (each round times each program
 once), so that a change of the machine's load during the measurement affects all ratios alike.
 
 Closed form: planar contacts. ODE path: 3-D turning contacts at rtol 1e-9 with the default solver;
@@ -20,7 +21,15 @@ primal is timed too. Ratios are `time(gradient) / time(forward with the default 
 from __future__ import annotations
 
 import numpy as np
-from _common import Mode, compile_fn, log, pick, planar_contacts, program_stats, turning_contacts
+from _common import (
+    Mode,
+    compile_many,
+    log,
+    pick,
+    planar_contacts,
+    program_stats,
+    turning_contacts,
+)
 
 NAME = "gradients"
 RTOL = 1e-9
@@ -69,8 +78,11 @@ def _measure(kind: str, C, v, theta, mode: Mode, reps: int, with_jvp: bool) -> d
             lambda x: loss_f(x, C, v), (th,), (tangent,)
         )
     compiled, out, outs = {}, {}, {}
-    for k, f in progs.items():
-        c, tc = compile_fn(f, *args)
+    # compiled two at a time (threads): the ODE path's reverse-mode program alone takes about a
+    # minute to compile on this machine, which would otherwise dominate the quick harness
+    built = compile_many(progs, *args, workers=1 if mode.smoke else 2)
+    for k in progs:
+        c, tc = built[k]
         t0 = time.perf_counter()
         outs[k] = jax.block_until_ready(c(*args))  # warm-up
         warm = time.perf_counter() - t0
@@ -85,7 +97,7 @@ def _measure(kind: str, C, v, theta, mode: Mode, reps: int, with_jvp: bool) -> d
         }
     # interleaved rounds: each round times every program once, so that a change in the machine's load
     # during the measurement affects all of them alike
-    budget = {"smoke": 2.0, "quick": 20.0, "full": 120.0}[mode.name]
+    budget = {"smoke": 2.0, "quick": 10.0, "full": 120.0}[mode.name]
     per_round = sum(o["warmup_s"] * o["number"] for o in out.values())
     rounds = max(1, min(reps, int(budget / max(per_round, 1e-9))))
     for _ in range(rounds):
@@ -128,7 +140,7 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
         "rtol_ode": RTOL,
     }
     n_cf = pick(mode, 100, 10_000, 100_000)
-    n_ode = pick(mode, 8, 1000, 10_000)
+    n_ode = pick(mode, 8, 300, 10_000)
     reps = pick(mode, 2, 5, 7)
 
     C, v, _, _ = planar_contacts(n_cf, seed=5)

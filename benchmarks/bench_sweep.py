@@ -1,17 +1,20 @@
 """Benchmark of `jaximpact.sweep`: a 1e7-row sphere sweep (closed-form path, Ivanov's rule, float64)
 under a 2 GB memory budget; throughput and peak memory.
 
-Each measurement runs in a fresh subprocess, whose peak resident set size (`ru_maxrss` from
-`os.wait4`, which counts XLA's allocations, unlike `tracemalloc`) is read when it exits. Two ways to
-hold the result:
+Each measurement runs in a fresh subprocess, which reports its own peak resident set size
+(`VmHWM` from `/proc/self/status`, read just before it exits; it counts XLA's allocations, unlike
+`tracemalloc`). Not `ru_maxrss` from `os.wait4`: on Linux a child's `ru_maxrss` keeps the high-water
+mark of the forked parent from before `exec`, so a child of a large benchmark process reports the
+parent's size. Two ways to hold the result:
 
 - `memory`: the observables (and the status) kept in memory as numpy columns;
 - `stream`: every column (43) streamed chunk by chunk to a Parquet file, nothing kept.
 
 A third subprocess does a 1-row sweep to measure the baseline (Python, JAX, the compiled program).
 
-    python benchmarks/bench_sweep.py            # 1e7 rows
-    python benchmarks/bench_sweep.py --quick    # 1e5 rows
+    python benchmarks/bench_sweep.py            # 1e7 rows, both ways
+    python benchmarks/bench_sweep.py --quick    # 1e7 rows in memory, 1e6 streamed (the Parquet
+                                                # writer, not the solver, dominates streaming)
 
 `run(quick)` returns the numbers as a dict (used by `benchmarks/run.py`).
 """
@@ -78,6 +81,7 @@ def _child(n_rows: int, mode: str, budget: int) -> dict:
         "measured_chunk_bytes": res.info["measured_chunk_bytes"],
         "status": res.status_counts() if mode == "memory" else None,
     }
+    out["peak_rss_bytes"] = _peak_rss_self()
     if path is not None:
         import pyarrow.parquet as pq
 
@@ -89,8 +93,22 @@ def _child(n_rows: int, mode: str, budget: int) -> dict:
     return out
 
 
+def _peak_rss_self() -> int:
+    """This process's peak resident set size in bytes (`VmHWM`; `ru_maxrss` where /proc is absent)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    import resource
+
+    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024
+
+
 def _measure(n_rows: int, mode: str, budget: int = BUDGET, timeout: float = 1800) -> dict:
-    """One measurement in a fresh process; its peak RSS from `os.wait4`."""
+    """One measurement in a fresh process, which reports its own peak RSS."""
     with tempfile.TemporaryFile(mode="w+") as fout, tempfile.TemporaryFile(mode="w+") as ferr:
         cmd = [sys.executable, os.path.abspath(__file__), "--child", str(n_rows), mode, str(budget)]
         t0 = time.perf_counter()
@@ -114,23 +132,26 @@ def _measure(n_rows: int, mode: str, budget: int = BUDGET, timeout: float = 1800
         raise RuntimeError(f"bench_sweep child failed ({proc.returncode}):\n{err[-3000:]}")
     result = json.loads(text.strip().splitlines()[-1])
     result["process_wall_s"] = wall
-    result["peak_rss_bytes"] = int(usage.ru_maxrss) * 1024  # kilobytes on Linux
+    # for comparison only (inflated by the parent's size, see the module docstring)
+    result["wait4_ru_maxrss_bytes"] = int(usage.ru_maxrss) * 1024
     return result
 
 
 def run(quick: bool = False) -> dict:
     """Measure; returns a dict with the baseline and the `memory` and `stream` runs."""
-    n_rows = 10**5 if quick else 10**7
+    n_rows = 10**7
+    n_stream = 10**6 if quick else 10**7
     baseline = _measure(1, "memory")
-    runs = {mode: _measure(n_rows, mode) for mode in ("memory", "stream")}
+    runs = {"memory": _measure(n_rows, "memory"), "stream": _measure(n_stream, "stream")}
     for r in runs.values():
         r["peak_rss_over_baseline_bytes"] = r["peak_rss_bytes"] - baseline["peak_rss_bytes"]
         r["within_budget"] = r["peak_rss_bytes"] <= BUDGET
     return {
         "name": "sweep",
         "description": (
-            f"sphere sweep, {n_rows:.0e} rows (angle x mu x coef grid), Ivanov's rule, float64, "
-            "closed-form path, memory budget 2e9 bytes; one process, default device(s)"
+            f"sphere sweep, {n_rows:.0e} rows in memory and {n_stream:.0e} streamed to Parquet "
+            "(angle x mu x coef grid), Ivanov's rule, float64, closed-form path, memory budget 2e9 "
+            "bytes; one process, default device(s)"
         ),
         "rows": n_rows,
         "memory_budget_bytes": BUDGET,

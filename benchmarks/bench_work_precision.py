@@ -11,8 +11,8 @@ time per impact, for several diffrax solvers and tolerances, float64 and float32
   rows.
 - `atol = rtol / 100`; the stick threshold is `solve`'s default for those tolerances.
 - The tolerances enter one compiled program per (solver, dtype, batch shape) as traced arguments
-  (`_common.ode_fn(traced=True)`). `bench_baselines` checks, on the same rows, that the traced program
-  gives bit-identical results to `solve(rtol=1e-9)` compiled on its own.
+  (`_common.ode_fn(traced=True)`): `solve` takes `rtol` and `atol` as data, so no value of them is
+  a new compilation.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from _common import (
     log,
     ode_fn,
     pick,
+    precompile,
     reference_rows,
     time_call,
     turning_contacts,
@@ -40,6 +41,10 @@ def batch_signature(solver, dtype, n, max_steps=4096):
 def batch_program(solver: str, dtype: str, n: int, max_steps: int = 4096):
     """The traced-tolerance program `(C, v, mu, e, rtol, atol) -> (impulse, num_steps, status)` for
     `n` rows, compiled once per run (shared by the benchmarks)."""
+    return compiled_cached(*_batch_item(solver, dtype, n, max_steps))
+
+
+def _batch_item(solver: str, dtype: str, n: int, max_steps: int = 4096):
     import jax
 
     f = jax.vmap(ode_fn(solver, traced=True, max_steps=max_steps), in_axes=(0, 0, 0, 0, None, None))
@@ -52,7 +57,7 @@ def batch_program(solver: str, dtype: str, n: int, max_steps: int = 4096):
         jax.ShapeDtypeStruct((), dt),
         jax.ShapeDtypeStruct((), dt),
     )
-    return compiled_cached(batch_signature(solver, dtype, n, max_steps), f, shapes)
+    return batch_signature(solver, dtype, n, max_steps), f, shapes
 
 
 def run(mode: Mode, info: dict, shared: dict) -> dict:
@@ -94,6 +99,13 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
         err = np.where(np.isfinite(err), err, np.inf)
         return float(np.max(err)), float(np.median(err))
 
+    # every batch program compiled up front, two at a time (threads); compile times recorded per
+    # program are then each one's own while another may be compiling
+    precompile(
+        [_batch_item(s, "float64", n_batch) for s in solvers64]
+        + [_batch_item(s, "float32", n_batch) for s in solvers32],
+        workers=1 if mode.smoke else 2,
+    )
     for dtype, solvers, rtols, singles in (
         ("float64", solvers64, rtols64, single64),
         ("float32", solvers32, rtols32, single32),

@@ -443,16 +443,6 @@ def _sec_work_precision(R, figs):
         ),
         "",
     ]
-    tc = wp.get("traced_check")
-    if tc:
-        lines += [
-            f"All tolerances of one (solver, dtype, shape) share one compiled program (tolerances traced). "
-            f"Check: {tc['solver']} at rtol {tc['rtol']:g} through the traced program is "
-            f"{'bit-identical to' if tc['identical'] else '**not** identical to'} `solve(rtol={tc['rtol']:g})` "
-            f"compiled on its own ({_rate(tc['traced_impacts_per_s'])} traced, {_rate(tc['public_impacts_per_s'])} "
-            f"fixed).",
-            "",
-        ]
     rows = []
     slower = []
     for c in wp["curves"]:
@@ -983,28 +973,65 @@ def _sec_sweep(R):
         return "\n".join(lines) + _err(sw)
     if "skipped" in sw:
         return "\n".join(lines + [f"Skipped: {sw['skipped']}.", ""])
+    budget = sw["memory_budget_bytes"]
+    lines += [
+        f"{sw['description']}. Each run is a fresh process; peak memory is that process's own "
+        "high-water resident set (`VmHWM`: Python, JAX, XLA's buffers and the kept columns).",
+        "",
+    ]
     rows = []
-
-    def walk(prefix, d):
-        for k, v in d.items():
-            if k in ("machine", "name", "mode", "wall_s"):
-                continue
-            key = f"{prefix}{k}"
-            if isinstance(v, dict):
-                walk(key + ".", v)
-            elif isinstance(v, (list, tuple)):
-                if len(v) <= 8 and all(not isinstance(x, (dict, list)) for x in v):
-                    rows.append(
-                        [
-                            f"`{key}`",
-                            ", ".join(_fmt(x) if isinstance(x, float) else str(x) for x in v),
-                        ]
-                    )
-            else:
-                rows.append([f"`{key}`", _fmt(v) if isinstance(v, float) else str(v)])
-
-    walk("", sw)
-    lines += [_table(["quantity", "value"], rows), ""]
+    for mode, label in (("memory", "observables in memory"), ("stream", "all columns to Parquet")):
+        r = sw.get(mode)
+        if not r:
+            continue
+        rows.append(
+            [
+                label,
+                f"{r['rows']:.0e}",
+                str(r["columns"]),
+                f"{r['sweep_wall_s']:.1f}",
+                f"{r['compile_s']:.1f}",
+                f"{r['run_s']:.1f}",
+                _fmt(r["rows_per_s"]),
+                f"{r['peak_rss_bytes'] / 1e9:.2f}",
+                "yes" if r["peak_rss_bytes"] <= budget else "**no**",
+                f"{r['chunk_size']} x {r['n_chunks']}",
+            ]
+        )
+    lines += [
+        _table(
+            [
+                "result held",
+                "rows",
+                "columns",
+                "sweep wall (s)",
+                "compile (s)",
+                "run (s)",
+                "rows/s",
+                "peak RSS (GB)",
+                f"within {budget / 1e9:g} GB",
+                "chunk x chunks",
+            ],
+            rows,
+        ),
+        "",
+        f"Baseline (a 1-row sweep in the same set-up): peak RSS "
+        f"{sw['baseline_peak_rss_bytes'] / 1e9:.2f} GB; {sw['cpu_count']} CPUs.",
+        "",
+    ]
+    mem = sw.get("memory") or {}
+    if mem.get("rows", 0) >= 10**7:
+        ok = mem["peak_rss_bytes"] <= budget
+        lines += [
+            f"Target (issue 4: a 1e7-row sphere sweep within a {budget / 1e9:g} GB budget): "
+            + (
+                f"**met**: {mem['rows']:.0e} rows in {mem['sweep_wall_s']:.1f} s, peak "
+                f"{mem['peak_rss_bytes'] / 1e9:.2f} GB."
+                if ok
+                else f"**missed**: peak {mem['peak_rss_bytes'] / 1e9:.2f} GB."
+            ),
+            "",
+        ]
     return "\n".join(lines)
 
 

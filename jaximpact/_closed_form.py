@@ -215,10 +215,21 @@ def _inside(x, ph: Phase) -> Bool[Array, ""]:
 
 
 def find_increasing_root(f_a: Scalar, slope: Scalar, ph: Phase) -> Found:
-    """First zero of the linear `f_a + slope x` crossing upwards; `x = 0` if already non-negative."""
+    """First zero of the linear `f_a + slope x` crossing upwards; `x = 0` if already non-negative.
+
+    A root up to the rounding of the phase's start before it (`x >= -64 eps p_start`) is kept at its
+    slightly negative offset rather than clamped to 0: when two milestones coincide in exact
+    arithmetic (slip stops exactly at the end of compression, so `I0 = I1 = p_stick`), rounding may
+    put the root on either side of the phase start, and the clamp would replace `-f_a / slope` by a
+    constant, dropping `d f_a` from the gradient (which must equal a one-sided derivative).
+    """
     up = slope > 0
-    x = jnp.where(f_a >= 0, 0.0, safe_div(-f_a, slope, up & (f_a < 0), jnp.inf))
-    return Found(jnp.where(jnp.isfinite(x), x, 0.0), _inside(x, ph) & jnp.isfinite(x))
+    raw = safe_div(-f_a, slope, up, jnp.inf)
+    slack = 64 * jnp.finfo(raw.dtype).eps * jnp.abs(ph.start.p)
+    near = up & (raw >= -slack)
+    x = jnp.where(near, raw, jnp.where(f_a >= 0, 0.0, jnp.inf))
+    found = _inside(jnp.maximum(x, 0.0), ph) & jnp.isfinite(x)
+    return Found(jnp.where(jnp.isfinite(x), x, 0.0), found)
 
 
 def find_compression_end(ph: Phase) -> Found:

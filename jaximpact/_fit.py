@@ -56,7 +56,7 @@ import optax
 
 from ._data import QUANTITIES, Dataset, SphereSetup, resolve_dataset
 from ._observables import OBSERVABLES, sphere_rebound
-from ._restitution import RULES, AbstractRule
+from ._restitution import RULE_KINDS, RULES, AbstractRule, RuleSpec
 
 __all__ = [
     "Comparison",
@@ -95,13 +95,15 @@ def _rule_class(rule) -> type[AbstractRule]:
     )
 
 
-def _predict_one(theta, angle, speed, qidx, body, rule_cls, particle):
-    """The model value of one row (angle, speed, quantity index) for natural parameters `theta`."""
+def _predict_one(theta, angle, speed, qidx, body, kind, particle):
+    """The model value of one row (angle, speed, quantity index) for natural parameters `theta`.
+    The rule is data (`RuleSpec(kind, coefficient)`): one compiled evaluation serves all four rules
+    (`compare_rules`, `jaximpact fit` with every rule, compile once)."""
     o = sphere_rebound(
         angle,
         speed,
         mu=theta[0],
-        rule=rule_cls(theta[1]),
+        rule=RuleSpec(kind, theta[1]),
         radius=body[0],
         mass=body[1],
         inertia=body[2],
@@ -112,8 +114,8 @@ def _predict_one(theta, angle, speed, qidx, body, rule_cls, particle):
     return jnp.stack([o.get(name) for name in OBSERVABLES])[qidx]
 
 
-@functools.partial(jax.jit, static_argnames=("rule_cls", "particle"))
-def _evaluate(theta, angle, speed, qidx, weight, value, body, *, rule_cls, particle):
+@functools.partial(jax.jit, static_argnames=("particle",))
+def _evaluate(theta, angle, speed, qidx, weight, value, body, kind, *, particle):
     """For a batch of parameter pairs `theta` `(S, 2)`: the weighted residuals `(S, B)`, their
     Jacobian with respect to the natural parameters `(S, B, 2)` (forward mode: one `jax.jvp` per
     parameter) and the model values `(S, B)`. Starts and rows are flattened into one `vmap`, which
@@ -122,7 +124,7 @@ def _evaluate(theta, angle, speed, qidx, weight, value, body, *, rule_cls, parti
     eye = jnp.eye(2, dtype=theta.dtype)
 
     def row(th, a, s, q):
-        g = lambda t: _predict_one(t, a, s, q, body, rule_cls, particle)  # noqa: E731
+        g = lambda t: _predict_one(t, a, s, q, body, kind, particle)  # noqa: E731
         return jax.vmap(lambda e: jax.jvp(g, (th,), (e,)), out_axes=(None, 0))(eye)
 
     flat = lambda x: jnp.tile(x, S)  # noqa: E731
@@ -156,7 +158,7 @@ class _Model:
             theta,
             *rows,
             self.body,
-            rule_cls=self.rule_cls,
+            jnp.asarray(RULE_KINDS[self.rule_cls.name], jnp.int32),
             particle=bool(self.setup.particle),
         )
         return np.array(r, float), np.array(J, float), np.array(pred, float)

@@ -140,8 +140,12 @@ def _stage(y0, a, active, Cn, vn, mu, opts: OdeOptions) -> StageResult:
         root_finder=optx.Bisection(rtol=root_tol, atol=root_tol, flip=False),
         direction=True,
     )
-    # An inactive stage is a zero-length solve: no steps, y unchanged, no event.
-    t1 = jnp.where(active, jnp.asarray(1e12, dtype), 0.0)
+    # A stage whose condition already holds at its start (I0 within rounding of I1 when mu |V_tau| is
+    # below the rounding of V_n at I1; a milestone or stick that the previous stage's root landed just
+    # past) has reached its event there: the event only fires on a rise through 0, and would be missed.
+    already = _first_of(None, y0, args) >= 0
+    # An inactive stage (or one already there) is a zero-length solve: no steps, y unchanged.
+    t1 = jnp.where(active & ~already, jnp.asarray(1e12, dtype), 0.0)
     sol = dfx.diffeqsolve(
         dfx.ODETerm(_vector_field),
         opts.solver,
@@ -158,7 +162,7 @@ def _stage(y0, a, active, Cn, vn, mu, opts: OdeOptions) -> StageResult:
         throw=False,
     )
     y = sol.ys[-1]  # pyright: ignore
-    fired = active & sol.event_mask  # pyright: ignore
+    fired = active & (already | sol.event_mask)  # pyright: ignore
     hit_t = _target(None, y, args) >= _stick(None, y, args)
     hit = fired & hit_t
     stick = fired & (~hit_t)

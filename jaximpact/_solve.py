@@ -7,7 +7,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import ArrayLike, Float
+from jaxtyping import Array, ArrayLike, Float
 
 from ._closed_form import (
     Path,
@@ -41,7 +41,7 @@ def default_solver(dtype) -> dfx.AbstractAdaptiveSolver:
     return dfx.Dopri8() if jnp.dtype(dtype) == jnp.float64 else dfx.Tsit5()
 
 
-def stick_threshold(rtol: float, atol: float, stick_tol: float | None) -> float:
+def stick_threshold(rtol, atol, stick_tol) -> Float[Array, ""]:
     """The slip speed (relative to `|V-|`) at which the slip phase is closed analytically.
 
     The closure's error is a small fraction of the threshold (measured: 1-6 %), so the default is
@@ -49,8 +49,8 @@ def stick_threshold(rtol: float, atol: float, stick_tol: float | None) -> float:
     of `V_tau` the stick condition can never be met and the solve chatters into `max_steps` (this is
     what made loose tolerances slow). So it is never less than `100 atol`.
     """
-    base = 10.0 * rtol if stick_tol is None else stick_tol
-    return max(base, 100.0 * atol)
+    base = 10.0 * jnp.asarray(rtol) if stick_tol is None else jnp.asarray(stick_tol)
+    return jnp.maximum(base, 100.0 * jnp.asarray(atol))
 
 
 def _float_dtype(*xs):
@@ -151,8 +151,8 @@ def solve(
     *,
     mu: Float[ArrayLike, ""] | float | None,
     rule: AbstractRule,
-    rtol: float | None = None,
-    atol: float | None = None,
+    rtol: Float[ArrayLike, ""] | None = None,
+    atol: Float[ArrayLike, ""] | None = None,
     solver: dfx.AbstractAdaptiveSolver | None = None,
     max_steps: int = 4096,
     stick_tol: float | None = None,
@@ -238,14 +238,21 @@ def solve(
     if path not in ("auto", "closed_form", "ode"):
         raise ValueError(f"path must be 'auto', 'closed_form' or 'ode'; got {path!r}")
     tols = default_tolerances(dtype)
-    rtol_ = tols["rtol"] if rtol is None else float(rtol)
-    atol_ = tols["atol"] if atol is None else float(atol)
+    # Tolerances are data, not static structure: arrays (traced under jit or vmap, or concrete), so
+    # one compiled solve serves every rtol (a Python float would be a new compilation per value).
+    rtol_ = jnp.asarray(tols["rtol"] if rtol is None else rtol, dtype)
+    atol_ = jnp.asarray(tols["atol"] if atol is None else atol, dtype)
+    for name, tol in (("rtol", rtol_), ("atol", atol_)):
+        if jnp.ndim(tol) != 0:
+            raise ValueError(f"{name} must be a scalar; got shape {jnp.shape(tol)}")
+        if _is_concrete(tol) and not (np.isfinite(float(tol)) and float(tol) > 0):
+            raise ValueError(f"{name} must be a finite number > 0; got {float(tol)}")
     opts = OdeOptions(
         solver=default_solver(dtype) if solver is None else solver,
         rtol=rtol_,
         atol=atol_,
         max_steps=max_steps,
-        stick_tol=stick_threshold(rtol_, atol_, stick_tol),
+        stick_tol=stick_threshold(rtol_, atol_, stick_tol).astype(dtype),
         adjoint=dfx.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
     )
     opts_stiff = (

@@ -21,10 +21,9 @@ How a sweep runs:
   the closed-form kernel also reports which rows' slip direction can turn; only those rows are
   gathered into smaller chunks that go through diffrax.
 
-Reproducibility: on a given set of devices the chunk size changes no bit of any closed-form row.
-A program partitioned over several devices is fused differently by XLA than the single-device one,
-and may round a few derived values differently in the last bit (observed: at most 1 ulp); statuses,
-regimes and flags are identical. Rows integrated by diffrax agree to the integration tolerance only
+Reproducibility: every device evaluates its rows in the same fixed tiles, so neither the chunk size
+nor the number of devices or processes changes any bit of a closed-form row (tested: 1 vs 4
+devices, 1 vs 2 processes, several chunk sizes). Rows integrated by diffrax agree to the integration tolerance only
 (XLA rounds a row slightly differently by its position in a batch, and the adaptive step control
 amplifies it to about 1e-11 relative in float64).
 
@@ -1042,13 +1041,14 @@ def _next_pow2(n: int) -> int:
 def _want_progress(progress, n_chunks):
     if progress is False or (progress is None and n_chunks <= 1):
         return None
+    # Decide before importing: `tqdm.auto` warns (TqdmWarning) in a Jupyter kernel without widgets.
+    if progress is None and not (hasattr(sys.stderr, "isatty") and sys.stderr.isatty()):
+        return None
     try:
         from tqdm.auto import tqdm
     except ImportError:
         if progress:
             _require("tqdm", "progress")
-        return None
-    if progress is None and not (hasattr(sys.stderr, "isatty") and sys.stderr.isatty()):
         return None
     return tqdm
 

@@ -104,7 +104,7 @@ def impulse_path(
             rtol=rtol,
             atol=atol,
             max_steps=solve_options.get("max_steps", 4096),
-            stick_tol=stick_threshold(rtol, atol, solve_options.get("stick_tol")),
+            stick_tol=stick_threshold(rtol, atol, solve_options.get("stick_tol")).astype(dtype),
             adjoint=dfx.RecursiveCheckpointAdjoint(),
         )
     I, V, Z, dT, W = _sample(C, v, mu, p, top, opts)

@@ -127,7 +127,7 @@ def test_C_symmetric_positive_definite_and_matches_definition(seed, kinds):
     )
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=30, deadline=None, derandomize=True)
 @given(
     masses=st.tuples(*[st.floats(1e-3, 1e3)] * 2),
     moments=st.tuples(*[st.floats(1e-3, 1e3)] * 6),
@@ -386,7 +386,7 @@ def test_momentum_conservation(seed, kinds):
             )
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=25, deadline=None, derandomize=True)
 @given(seed=st.integers(0, 2**31 - 1), scale=st.floats(1e-3, 1e3))
 def test_kelvin_hypothesis(seed, scale):
     rng = np.random.default_rng(seed)

@@ -176,7 +176,7 @@ def test_round_trip_through_to_csv(tmp_path):
     assert again.source == original.source
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=25, deadline=None, derandomize=True)
 @given(
     st.lists(
         st.tuples(

@@ -375,8 +375,10 @@ def test_gradients_at_stick_exactly_at_the_end_are_one_sided():
 
 
 def test_gradients_at_stick_exactly_at_the_end_of_compression():
-    # Trap 10: every field except p_min_energy has a one-sided gradient here; p_min_energy is the
-    # xfail test below (a core bug).
+    # Trap 10: slip stops exactly at I1, so I0 = I1 = p_stick in exact arithmetic. Every field,
+    # p_min_energy included, has one of the one-sided gradients (p_min_energy used to keep d p_stick
+    # but drop d Z(p_stick) when rounding put I0 at offset 0 of the stick phase: -0.605 against the
+    # one-sided 0 and -0.335 for d/dmu)
     names = output_names(2)
     X = stick_at_compression_end_cases()
     f = contact_fn(Newton, 2)
@@ -386,29 +388,10 @@ def test_gradients_at_stick_exactly_at_the_end_of_compression():
     np.testing.assert_allclose(out["p_stick"], out["p_compression"], rtol=1e-12)
     np.testing.assert_allclose(out["p_min_energy"], out["p_compression"], rtol=1e-12)
     assert np.max(np.abs(right - left)) > 1e-2
-    others = [i for i, n in enumerate(names) if n != "p_min_energy"]
-    assert_one_sided(J[:, others], right[:, others], left[:, others], [names[i] for i in others])
+    assert_one_sided(J, right, left, names)
     J_rev = reverse(f, X)
     assert np.all(np.isfinite(J_rev))
     np.testing.assert_allclose(J_rev, J, rtol=1e-9, atol=1e-12)
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "core bug (_closed_form.find_increasing_root / first_of): when slip stops exactly at the "
-        "end of compression, rounding can put I0 at offset 0 of the stick phase, where "
-        "`where(f_a >= 0, 0, -f_a / slope)` takes the constant branch: the gradient of "
-        "p_min_energy keeps d p_stick but drops d Z(p_stick), and equals neither one-sided "
-        "derivative (e.g. d/dmu: -0.605 against 0 and -0.335)"
-    ),
-)
-def test_gradient_of_p_min_energy_when_slip_stops_at_the_end_of_compression():
-    names = output_names(2)
-    X = stick_at_compression_end_cases()
-    J, right, left, _ = one_sided(contact_fn(Newton, 2), X, 1e-7)
-    i = names.index("p_min_energy")
-    assert_one_sided(J[:, i : i + 1], right[:, i : i + 1], left[:, i : i + 1], [names[i]])
 
 
 def test_gradients_never_nan_planar():

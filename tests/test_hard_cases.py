@@ -144,3 +144,22 @@ def test_slip_below_stick_threshold_is_continuous_with_no_slip():
     for eps in (1e-9, 1e-11, 1e-13):
         s = ji.solve(C, np.array([eps, 0.0, -1.0]), mu=0.4, rule=ji.Newton(0.5))
         assert np.max(np.abs(np.asarray(s.impulse) - ref)) < 10 * max(eps, 1e-12)
+
+
+@pytest.mark.parametrize("rule", RULES, ids=lambda r: f"{r.name}{float(r.coefficient):+}")
+def test_tiny_mu_tends_to_frictionless(rule):
+    # mu |V_tau| below the rounding of V_n at the end of compression puts the energy minimum I0 within
+    # rounding of I1: its stage starts with its condition already met and must end there, not run to
+    # max_steps (found by hypothesis in CI: mu = 1.8e-197 on a turning 3-D contact)
+    C, v = C3, np.array([0.7, -0.3, -1.0])
+    ref = ji.solve(C, v, mu=None, rule=rule)
+    for mu in (1e-300, 1.8e-197, 1e-30, 1e-17, 1e-15):
+        s = ji.solve(C, v, mu=mu, rule=rule, throw=False)
+        assert bool(s.ok), (mu, ji.status_message(s.status))
+        # the turning 3-D path is integrated. Newton's and Poisson's ends are exact here (V_n and p
+        # are linear invariants of the integrator); energetic ends read W or E at the event from
+        # diffrax's Dopri8 dense output, whose error per step is O(h^6), not the step's O(h^9): 15 to
+        # 130 x rtol measured on this contact, hence 300 x the default rtol (1e-11), relative to |I|
+        # (README, "Accuracy")
+        scale = float(np.linalg.norm(ref.impulse))
+        np.testing.assert_allclose(s.impulse, ref.impulse, rtol=0, atol=3e-9 * scale)

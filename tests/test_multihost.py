@@ -4,8 +4,7 @@ both receive the gathered result, identical to the single-process run. This is h
 cluster: start the same script on every host (e.g. under SLURM or `mpirun`), call
 `jax.distributed.initialize(...)` first, then `sweep(...)`.
 
-Statuses, regimes, flags and counts are identical to the single-process run; floats agree to a few
-ulp (see `assert_same`)."""
+Every output, floats included, is identical bit for bit to the single-process run's."""
 
 import os
 import socket
@@ -116,12 +115,10 @@ def test_two_processes_match_one(tmp_path):
 
 
 def assert_same(got, want, name):
-    """Identical, except that a float may differ in its last bits: XLA compiles a program
-    partitioned over several devices with other fusions than the single-device one, which can
-    round a few derived values (here Stronge's coefficient) differently by 1 ulp."""
-    if got.dtype.kind != "f":
+    """Bit for bit: each device computes its rows with the program the single process runs."""
+    if got.dtype.kind == "f":
+        np.testing.assert_array_equal(np.isnan(got), np.isnan(want), err_msg=name)
+        ok = ~np.isnan(want)
+        np.testing.assert_array_equal(got[ok], want[ok], err_msg=name)
+    else:
         np.testing.assert_array_equal(got, want, err_msg=name)
-        return
-    np.testing.assert_array_equal(np.isnan(got), np.isnan(want), err_msg=name)
-    ok = ~np.isnan(want)
-    np.testing.assert_array_max_ulp(got[ok], want[ok], maxulp=4)

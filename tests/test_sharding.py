@@ -103,15 +103,13 @@ def test_four_simulated_devices(tmp_path):
 
 
 def assert_same(got, want, name):
-    """Identical, except that a float may differ in its last bits: XLA fuses a program partitioned
-    over several devices differently from the single-device one, which can round a few derived
-    values differently (observed: at most 1 ulp)."""
-    if got.dtype.kind != "f":
+    """Bit for bit: the 4-device program computes each row as the single-device one does."""
+    if got.dtype.kind == "f":
+        np.testing.assert_array_equal(np.isnan(got), np.isnan(want), err_msg=name)
+        ok = ~np.isnan(want)
+        np.testing.assert_array_equal(got[ok], want[ok], err_msg=name)
+    else:
         np.testing.assert_array_equal(got, want, err_msg=name)
-        return
-    np.testing.assert_array_equal(np.isnan(got), np.isnan(want), err_msg=name)
-    ok = ~np.isnan(want)
-    np.testing.assert_array_max_ulp(got[ok], want[ok], maxulp=4)
 
 
 @pytest.mark.slow

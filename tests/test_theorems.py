@@ -5,7 +5,7 @@ the same dense solve (tolerances: a few times the default rtol, relative to the 
 """
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, example, given, settings, strategies as st
 
 import jaximpact as ji
 
@@ -33,7 +33,21 @@ contact = st.tuples(
     st.integers(0, 3),
     st.floats(0.0, 1.0),
 )
-SETTINGS = settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# derandomize: CI must be reproducible; the cases hypothesis found once are pinned as examples below
+SETTINGS = settings(
+    max_examples=30,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+
+
+def _found(test):
+    # found by hypothesis in CI: a tiny mu on a turning 3-D contact put I0 within rounding of I1
+    # (the energy-minimum stage then ran to max_steps)
+    for args in [(0, 3, 1.8095996956472407e-197, 0, 0.0), (0, 3, 1.28639458e-207, 0, 0.5)]:
+        test = example(args)(test)
+    return test
 
 
 def _path(seed, dim, mu, kind, k):
@@ -44,6 +58,7 @@ def _path(seed, dim, mu, kind, k):
 
 @SETTINGS
 @given(contact)
+@_found
 def test_theorem_1_Z_increases(args):
     seed, dim, mu, kind, k = args
     C, v, path = _path(seed, dim, mu, kind, k)
@@ -55,6 +70,7 @@ def test_theorem_1_Z_increases(args):
 
 @SETTINGS
 @given(contact)
+@_found
 def test_theorem_2_Z_prime_non_increasing(args):
     seed, dim, mu, kind, k = args
     C, v, path = _path(seed, dim, mu, kind, k)
@@ -66,6 +82,7 @@ def test_theorem_2_Z_prime_non_increasing(args):
 
 @SETTINGS
 @given(contact)
+@_found
 def test_energetic_and_poisson_rules_never_create_energy(args):
     # Corollary of Theorem 2 (kappa <= 1), and the energetic definitions (section 4)
     seed, dim, mu, kind, k = args
@@ -79,6 +96,7 @@ def test_energetic_and_poisson_rules_never_create_energy(args):
 
 @SETTINGS
 @given(contact)
+@_found
 def test_kelvin_equals_integral_of_Z_and_V_plus(args):
     seed, dim, mu, kind, k = args
     C, v = _spd(seed, dim), _velocity(seed, dim)
@@ -98,6 +116,7 @@ def test_kelvin_equals_integral_of_Z_and_V_plus(args):
 
 @SETTINGS
 @given(contact)
+@_found
 def test_impulse_stays_in_the_friction_cone(args):
     seed, dim, mu, kind, k = args
     C, v, path = _path(seed, dim, mu, kind, k)
