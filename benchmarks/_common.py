@@ -203,32 +203,36 @@ def compile_fn(fn: Callable, *args):
     return compiled, dt
 
 
-def compile_many(fns: dict[str, Callable], *args, workers: int = 2) -> dict[str, tuple[Any, float]]:
-    """`compile_fn` for several functions of the same arguments, traced one after the other (Python)
-    and compiled `workers` at a time in threads (XLA compiles outside the GIL, mostly on one core).
-    Returns `{name: (compiled, compile_seconds)}`; each time is that program's own lowering plus
-    compilation, measured while another program may be compiling (so on a 2-core machine with 2
-    workers, up to about 2x its compile time alone)."""
+def compile_many(items: list[tuple[str, str, Callable, tuple]], workers: int = 2) -> dict:
+    """`compile_fn` for several `(group, name, fn, args)`: each traced (Python, one at a time) and
+    handed at once to a pool of `workers` threads that compile (XLA compiles outside the GIL, mostly
+    on one core), slowest first (reverse mode, then the ODE path). Returns
+    `{group: {name: (compiled, compile_seconds)}}`; each time is that program's own lowering plus
+    compilation, measured while others may be compiling (so on a 2-core machine with 2 workers, up to
+    about 2x its compile time alone)."""
     import concurrent.futures as cf
 
     import jax
 
-    lowered = {}
-    for k, f in fns.items():
-        t0 = time.perf_counter()
-        lowered[k] = (jax.jit(f).lower(*args), time.perf_counter() - t0)
+    def slow_first(item):
+        group, name = item[0], item[1]
+        return ("grad" not in name and "rev" not in name, group != "ode", name)
 
-    def comp(k):
+    def comp(lowered, t_lower):
         t0 = time.perf_counter()
-        c = lowered[k][0].compile()
-        return c, lowered[k][1] + time.perf_counter() - t0
+        return lowered.compile(), t_lower + time.perf_counter() - t0
 
-    # longest first (reverse mode compiles slowest): the pool then finishes together
-    order = sorted(fns, key=lambda k: ("grad" not in k and "rev" not in k, k))
+    futs = {}
     with cf.ThreadPoolExecutor(max_workers=workers) as pool:
-        futs = {k: pool.submit(comp, k) for k in order}
-        out = {k: futs[k].result() for k in fns}
-    _COMPILE_TIMES.extend(t for _, t in out.values())
+        for group, name, f, args in sorted(items, key=slow_first):
+            t0 = time.perf_counter()
+            lowered = jax.jit(f).lower(*args)
+            futs[(group, name)] = pool.submit(comp, lowered, time.perf_counter() - t0)
+        out: dict = {}
+        for group, name, _, _ in items:
+            c, t = futs[(group, name)].result()
+            out.setdefault(group, {})[name] = (c, t)
+            _COMPILE_TIMES.append(t)
     return out
 
 
@@ -428,7 +432,7 @@ def _with_alarm(seconds, fn, *a, **k):
         signal.signal(signal.SIGALRM, old)
 
 
-REFERENCE_TIME_LIMIT_S = 5.0
+REFERENCE_TIME_LIMIT_S = 3.0
 
 
 def reference_rows(C, v, mu, e, n: int, shared: dict, n_check: int = 4) -> dict:

@@ -110,7 +110,7 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
     solver = pick(mode, "Tsit5", "Dopri8", "Dopri8")
     solver32 = "Tsit5"
     n32 = pick(mode, None, 2_000, 10_000)
-    reps = pick(mode, 2, 3, 5)
+    reps = pick(mode, 2, 2, 5)
     nmax = max(sizes)
     res: dict = {
         "name": NAME,

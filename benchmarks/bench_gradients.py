@@ -55,16 +55,13 @@ def _loss_fn(kind: str, adjoint=None):
     return loss
 
 
-def _measure(kind: str, C, v, theta, mode: Mode, reps: int, with_jvp: bool) -> dict:
-    import time
-
+def _programs(kind: str, theta, mode: Mode, with_jvp: bool) -> dict:
     import diffrax as dfx
     import jax
     import jax.numpy as jnp
 
     loss = _loss_fn(kind)
     loss_f = loss if kind == "closed_form" else _loss_fn(kind, adjoint=dfx.ForwardMode())
-    args = (theta, C, v)  # the rows are arguments, not constants (no constant folding of the batch)
     progs = {
         "forward": loss,
         "reverse_grad_3": jax.grad(loss),
@@ -77,10 +74,15 @@ def _measure(kind: str, C, v, theta, mode: Mode, reps: int, with_jvp: bool) -> d
         progs["forward_jvp_1"] = lambda th, C, v: jax.jvp(
             lambda x: loss_f(x, C, v), (th,), (tangent,)
         )
+    return progs
+
+
+def _measure(progs: dict, built: dict, args: tuple, mode: Mode, reps: int) -> dict:
+    import time
+
+    import jax
+
     compiled, out, outs = {}, {}, {}
-    # compiled two at a time (threads): the ODE path's reverse-mode program alone takes about a
-    # minute to compile on this machine, which would otherwise dominate the quick harness
-    built = compile_many(progs, *args, workers=1 if mode.smoke else 2)
     for k in progs:
         c, tc = built[k]
         t0 = time.perf_counter()
@@ -145,28 +147,42 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
 
     C, v, _, _ = planar_contacts(n_cf, seed=5)
     theta = jnp.asarray([0.4, 0.6, 1.0])
-    r = _measure(
-        "closed_form", jnp.asarray(C), jnp.asarray(v), theta, mode, reps, with_jvp=not mode.smoke
+    # the rows are arguments, not constants (no constant folding of the batch)
+    jobs = {
+        "closed_form": (
+            _programs("closed_form", theta, mode, not mode.smoke),
+            (theta, jnp.asarray(C), jnp.asarray(v)),
+        )
+    }
+    if not mode.smoke:  # a reverse-mode diffrax compilation alone exceeds the smoke budget
+        C3, v3, _, _ = turning_contacts(n_ode, seed=6)
+        jobs["ode"] = (
+            _programs("ode", theta, mode, not mode.quick),
+            (theta, jnp.asarray(C3), jnp.asarray(v3)),
+        )
+    # Every program compiled before any is timed, two at a time in threads (XLA compiles outside the
+    # GIL), the slowest first: the ODE path's reverse-mode program alone takes about a minute here.
+    built = compile_many(
+        [
+            (kind, name, f, args)
+            for kind, (progs, args) in jobs.items()
+            for name, f in progs.items()
+        ],
+        workers=1 if mode.smoke else 2,
     )
+
+    progs, args = jobs["closed_form"]
+    r = _measure(progs, built["closed_form"], args, mode, reps)
     res["closed_form"] = {"n": n_cf, "dtype": "float64", **r}
     log(
         f"gradients closed form N={n_cf}: "
         + ", ".join(f"{k} {x:.2f}" for k, x in r["ratios"].items())
     )
-
     if mode.smoke:
-        res["ode"] = None  # a reverse-mode diffrax compilation alone exceeds the smoke budget
+        res["ode"] = None
         return res
-    C, v, _, _ = turning_contacts(n_ode, seed=6)
-    r = _measure(
-        "ode",
-        jnp.asarray(C),
-        jnp.asarray(v),
-        theta,
-        mode,
-        pick(mode, 2, 3, 5),
-        with_jvp=not mode.quick,
-    )
+    progs, args = jobs["ode"]
+    r = _measure(progs, built["ode"], args, mode, pick(mode, 2, 3, 5))
     res["ode"] = {"n": n_ode, "dtype": "float64", **r}
     log(f"gradients ODE N={n_ode}: " + ", ".join(f"{k} {x:.2f}" for k, x in r["ratios"].items()))
     return res

@@ -13,7 +13,7 @@ parent's size. Two ways to hold the result:
 A third subprocess does a 1-row sweep to measure the baseline (Python, JAX, the compiled program).
 
     python benchmarks/bench_sweep.py            # 1e7 rows, both ways
-    python benchmarks/bench_sweep.py --quick    # 1e7 rows in memory, 1e6 streamed (the Parquet
+    python benchmarks/bench_sweep.py --quick    # 1e7 rows in memory, 2e5 streamed (the Parquet
                                                 # writer, not the solver, dominates streaming)
 
 `run(quick)` returns the numbers as a dict (used by `benchmarks/run.py`).
@@ -140,7 +140,7 @@ def _measure(n_rows: int, mode: str, budget: int = BUDGET, timeout: float = 1800
 def run(quick: bool = False) -> dict:
     """Measure; returns a dict with the baseline and the `memory` and `stream` runs."""
     n_rows = 10**7
-    n_stream = 10**6 if quick else 10**7
+    n_stream = 2 * 10**5 if quick else 10**7
     baseline = _measure(1, "memory")
     runs = {"memory": _measure(n_rows, "memory"), "stream": _measure(n_stream, "stream")}
     for r in runs.values():

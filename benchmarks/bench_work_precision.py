@@ -72,7 +72,7 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
     solvers32 = pick(mode, [], ["Tsit5"], list(SOLVERS))
     single64 = pick(mode, [], ["Dopri8"], list(SOLVERS))
     single32 = pick(mode, [], [], ["Tsit5"])
-    reps = pick(mode, 2, 3, 5)
+    reps = pick(mode, 2, 2, 5)
 
     C, v, mu, e = turning_contacts(n_batch, seed=0)
     log(f"work-precision: reference on {n_ref} rows (rtol 1e-13)")

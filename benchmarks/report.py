@@ -1380,7 +1380,7 @@ def write(out: Path):
             + f"; Python {info['python']}.",
             f"- Run: mode `{run.get('mode', info.get('mode'))}`, {info['date']}, commit `{info.get('commit')}`"
             f"{' with uncommitted changes' if info.get('dirty') else ''}; total wall time "
-            f"{_fmt(run.get('wall_s'))} s, of which {_fmt(run.get('compile_s'))} s compiling the timed programs"
+            f"{_fmt(run.get('wall_s'))} s, of which {_fmt(run.get('compile_s'))} s compiling the timed programs (summed over programs; some compile two at a time in threads, so the sum can exceed their share of the wall time)"
             + (f"; failed benchmarks: {', '.join(run['failures'])}" if run.get("failures") else "")
             + "".join(
                 f"; re-run afterwards ({r['mode']}, {r['date']}): {', '.join(r['benches'])} ({_fmt(r['wall_s'])} s)"
