@@ -184,6 +184,8 @@ def solve(
         one compiled solve serves a batch that mixes rules (`jaximpact.RULE_KINDS` names the kinds).
     - `rtol`, `atol`: tolerances of the slip-phase integration, relative to the contact's own scale
         (`|V-|` and `tr(C) / dim`). Defaults: `1e-11`, `1e-13` in float64; `1e-5`, `1e-7` in float32.
+        They are data, not static options: a Python float or an array (also a traced one, under
+        `jit`/`vmap`); one compiled solve serves every value.
     - `solver`: any adaptive diffrax solver (default `diffrax.Dopri8()` in float64,
         `diffrax.Tsit5()` in float32).
     - `max_steps`: the step limit of each slip-phase solve.

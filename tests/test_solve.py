@@ -172,3 +172,31 @@ def test_status_enumeration_messages():
     for i, name in enumerate(ji.STATUS_NAMES):
         assert ji.status_name(i) == name
         assert isinstance(ji.status_message(i), str) and ji.status_message(i)
+
+
+@pytest.mark.parametrize("name,value", [("rtol", -1e-6), ("rtol", 0.0), ("atol", np.nan)])
+def test_bad_tolerance_raises_naming_it(name, value):
+    with pytest.raises(ValueError, match=f"{name} must be a finite number > 0"):
+        ji.solve(ROD_C, ROD_V, mu=0.5, rule=ji.Newton(0.5), **{name: value})
+
+
+def test_tolerances_are_data_one_compilation():
+    # rtol/atol traced under jit and vmap: one trace for every value, each row within its own
+    # tolerance of the solve at that value as a Python float (a vmapped adaptive solve steps
+    # slightly differently: README, "Accuracy")
+    C = jnp.array([[2.0, 0.3, 0.2], [0.3, 1.5, -0.1], [0.2, -0.1, 1.0]])
+    v = jnp.array([0.7, -0.3, -1.0])
+    traces = []
+
+    def p_end(r):
+        traces.append(1)
+        return ji.solve(C, v, mu=0.4, rule=ji.Newton(0.5), rtol=r, atol=r / 100).p_end
+
+    f = jax.jit(jax.vmap(p_end))
+    got = f(jnp.array([1e-6, 1e-9]))
+    got2 = f(jnp.array([1e-7, 1e-10]))
+    assert len(traces) == 1
+    for r, g in zip([1e-6, 1e-9, 1e-7, 1e-10], list(got) + list(got2)):
+        sol = ji.solve(C, v, mu=0.4, rule=ji.Newton(0.5), rtol=r, atol=r / 100)
+        assert bool(sol.used_ode)
+        np.testing.assert_allclose(g, sol.p_end, rtol=10 * r)
