@@ -363,8 +363,10 @@ def turn_rate(C: Mat, v: Vec, mu: Scalar) -> Scalar:
     return jnp.abs(bt[0] * theta[1] - bt[1] * theta[0])
 
 
-def closed_form_path(C: Mat, v: Vec, mu: Scalar, rule: RuleSpec) -> Path:
-    """The exact path of a contact whose slip direction does not turn (module docstring)."""
+def closed_form_phases(C: Mat, v: Vec, mu: Scalar) -> tuple[Phase, Phase, Bool[Array, ""]]:
+    """The two linear phases of a contact whose slip direction does not turn: slip along `d1` until
+    `V_tau` vanishes (length `inf` if it never does), then stick or resumed slip.
+    Returns `(phase1, phase2, can_stick)`."""
     dim = C.shape[0]
     dtype = C.dtype
     bl = blocks(C)
@@ -387,11 +389,16 @@ def closed_form_path(C: Mat, v: Vec, mu: Scalar, rule: RuleSpec) -> Path:
     P1 = at(ph1, jnp.where(stops, L1, 0.0))
     d2, can_stick = after_stick_direction(bl, mu)
     ph2 = make_phase(C, v, P1, d2, jnp.asarray(jnp.inf, dtype))
+    return ph1, ph2, can_stick
 
+
+def closed_form_path(C: Mat, v: Vec, mu: Scalar, rule: RuleSpec) -> Path:
+    """The exact path of a contact whose slip direction does not turn (module docstring)."""
+    ph1, ph2, can_stick = closed_form_phases(C, v, mu)
     I1 = first_of(ph1, find_compression_end(ph1), ph2, find_compression_end(ph2))
     I0 = first_of(ph1, find_min_energy(ph1), ph2, find_min_energy(ph2))
     end = first_of(ph1, find_end(ph1, rule, v, I1, I0), ph2, find_end(ph2, rule, v, I1, I0))
-    return Path(I1, I0, end, L1, can_stick)
+    return Path(I1, I0, end, ph1.length, can_stick)
 
 
 def frictionless_path(C: Mat, v: Vec, rule: RuleSpec) -> Path:

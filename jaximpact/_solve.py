@@ -53,6 +53,31 @@ def stick_threshold(rtol, atol, stick_tol) -> Float[Array, ""]:
     return jnp.maximum(base, 100.0 * jnp.asarray(atol))
 
 
+def ode_options(
+    dtype, *, rtol=None, atol=None, solver=None, max_steps=4096, stick_tol=None, adjoint=None
+) -> OdeOptions:
+    """The slip-phase integration options of `solve` (its arguments of the same names; `None`
+    takes the dtype's defaults), validated."""
+    tols = default_tolerances(dtype)
+    # Tolerances are data, not static structure: arrays (traced under jit or vmap, or concrete), so
+    # one compiled solve serves every rtol (a Python float would be a new compilation per value).
+    rtol_ = jnp.asarray(tols["rtol"] if rtol is None else rtol, dtype)
+    atol_ = jnp.asarray(tols["atol"] if atol is None else atol, dtype)
+    for name, tol in (("rtol", rtol_), ("atol", atol_)):
+        if jnp.ndim(tol) != 0:
+            raise ValueError(f"{name} must be a scalar; got shape {jnp.shape(tol)}")
+        if _is_concrete(tol) and not (np.isfinite(float(tol)) and float(tol) > 0):
+            raise ValueError(f"{name} must be a finite number > 0; got {float(tol)}")
+    return OdeOptions(
+        solver=default_solver(dtype) if solver is None else solver,
+        rtol=rtol_,
+        atol=atol_,
+        max_steps=max_steps,
+        stick_tol=stick_threshold(rtol_, atol_, stick_tol).astype(dtype),
+        adjoint=dfx.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
+    )
+
+
 def _float_dtype(*xs):
     dt = jnp.result_type(*[jnp.asarray(x) for x in xs])
     if not jnp.issubdtype(dt, jnp.floating):
@@ -239,23 +264,14 @@ def solve(
         )
     if path not in ("auto", "closed_form", "ode"):
         raise ValueError(f"path must be 'auto', 'closed_form' or 'ode'; got {path!r}")
-    tols = default_tolerances(dtype)
-    # Tolerances are data, not static structure: arrays (traced under jit or vmap, or concrete), so
-    # one compiled solve serves every rtol (a Python float would be a new compilation per value).
-    rtol_ = jnp.asarray(tols["rtol"] if rtol is None else rtol, dtype)
-    atol_ = jnp.asarray(tols["atol"] if atol is None else atol, dtype)
-    for name, tol in (("rtol", rtol_), ("atol", atol_)):
-        if jnp.ndim(tol) != 0:
-            raise ValueError(f"{name} must be a scalar; got shape {jnp.shape(tol)}")
-        if _is_concrete(tol) and not (np.isfinite(float(tol)) and float(tol) > 0):
-            raise ValueError(f"{name} must be a finite number > 0; got {float(tol)}")
-    opts = OdeOptions(
-        solver=default_solver(dtype) if solver is None else solver,
-        rtol=rtol_,
-        atol=atol_,
+    opts = ode_options(
+        dtype,
+        rtol=rtol,
+        atol=atol,
+        solver=solver,
         max_steps=max_steps,
-        stick_tol=stick_threshold(rtol_, atol_, stick_tol).astype(dtype),
-        adjoint=dfx.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
+        stick_tol=stick_tol,
+        adjoint=adjoint,
     )
     opts_stiff = (
         None

@@ -23,9 +23,9 @@ How a sweep runs:
 
 Reproducibility: every device evaluates its rows in the same fixed tiles, so neither the chunk size
 nor the number of devices or processes changes any bit of a closed-form row (tested: 1 vs 4
-devices, 1 vs 2 processes, several chunk sizes). Rows integrated by diffrax agree to the integration tolerance only
-(XLA rounds a row slightly differently by its position in a batch, and the adaptive step control
-amplifies it to about 1e-11 relative in float64).
+devices, 1 vs 2 processes, several chunk sizes). Rows integrated by diffrax agree to the
+integration tolerance only (XLA rounds a row slightly differently by its position in a batch, and
+the adaptive step control amplifies it to about 1e-11 relative in float64).
 
 Several machines. Start the same script on every host (by hand, `mpirun`, SLURM `srun`, ...), call
 `jax.distributed.initialize(coordinator_address="HOST0:PORT", num_processes=P, process_id=i)`

@@ -20,15 +20,14 @@ from ._closed_form import (
     after_stick_direction,
     at,
     blocks,
-    initial_slip,
+    closed_form_phases,
     make_phase,
-    safe_div,
     safe_norm,
 )
 from ._restitution import AbstractRule
 from ._slip_ode import OdeOptions, _close_sliver, _stick, _vector_field
 from ._solution import Solution
-from ._solve import default_solver, default_tolerances, solve, stick_threshold
+from ._solve import ode_options, solve
 
 
 class ImpulsePath(eqx.Module):
@@ -96,32 +95,18 @@ def impulse_path(
     use_ode = bool(sol.used_ode) and C.shape[0] == 3
     opts = None
     if use_ode:
-        tols = default_tolerances(dtype)
-        rtol = solve_options.get("rtol") or tols["rtol"]
-        atol = solve_options.get("atol") or tols["atol"]
-        opts = OdeOptions(
-            solver=solve_options.get("solver") or default_solver(dtype),
-            rtol=rtol,
-            atol=atol,
-            max_steps=solve_options.get("max_steps", 4096),
-            stick_tol=stick_threshold(rtol, atol, solve_options.get("stick_tol")).astype(dtype),
-            adjoint=dfx.RecursiveCheckpointAdjoint(),
-        )
+        keys = ("rtol", "atol", "solver", "max_steps", "stick_tol")
+        opts = ode_options(dtype, **{k: solve_options[k] for k in keys if k in solve_options})
     I, V, Z, dT, W = _sample(C, v, mu, p, top, opts)
     return ImpulsePath(p, I, V, Z, dT, W, sol)
 
 
 @eqx.filter_jit
 def _sample(C, v, mu, p, top, opts):
-    dtype = C.dtype
-    bl = blocks(C)
-    d2, _ = after_stick_direction(bl, mu)
-    speed, theta, d1 = initial_slip(v, mu)
-    inf = jnp.asarray(jnp.inf, dtype)
-    start = Point(jnp.zeros(C.shape[0], dtype), jnp.zeros((), dtype), jnp.zeros((), dtype))
     if opts is not None:
         samples, stick_pt = _ode_samples(C, v, mu, p, top, opts)
-        ph2 = make_phase(C, v, stick_pt, d2, inf)
+        d2, _ = after_stick_direction(blocks(C), mu)
+        ph2 = make_phase(C, v, stick_pt, d2, jnp.asarray(jnp.inf, C.dtype))
         tail = _linear_samples(ph2, jnp.maximum(p - stick_pt.p, 0.0))
         in_slip = p <= stick_pt.p
         pts = jax.tree_util.tree_map(
@@ -130,15 +115,11 @@ def _sample(C, v, mu, p, top, opts):
             tail,
         )
     else:
-        rate = jnp.dot((C @ d1)[:-1], theta)
-        decel = (speed > 0) & (rate < 0)
-        L1 = jnp.where(decel, safe_div(speed, -rate, decel), jnp.where(speed > 0, inf, 0.0))
-        ph1 = make_phase(C, v, start, d1, L1)
-        P1 = at(ph1, jnp.where(jnp.isfinite(L1), L1, 0.0))
-        ph2 = make_phase(C, v, P1, d2, inf)
+        # the phases the closed-form solve itself used
+        ph1, ph2, _ = closed_form_phases(C, v, mu)
         a = _linear_samples(ph1, p)
-        b = _linear_samples(ph2, jnp.maximum(p - P1.p, 0.0))
-        first = p <= L1
+        b = _linear_samples(ph2, jnp.maximum(p - ph2.start.p, 0.0))
+        first = p <= ph1.length
         pts = jax.tree_util.tree_map(
             lambda x, y: jnp.where(first.reshape((-1,) + (1,) * (x.ndim - 1)), x, y), a, b
         )
