@@ -203,20 +203,15 @@ def compile_fn(fn: Callable, *args):
     return compiled, dt
 
 
-def compile_many(items: list[tuple[str, str, Callable, tuple]], workers: int = 2) -> dict:
-    """`compile_fn` for several `(group, name, fn, args)`: each traced (Python, one at a time) and
-    handed at once to a pool of `workers` threads that compile (XLA compiles outside the GIL, mostly
-    on one core), slowest first (reverse mode, then the ODE path). Returns
-    `{group: {name: (compiled, compile_seconds)}}`; each time is that program's own lowering plus
-    compilation, measured while others may be compiling (so on a 2-core machine with 2 workers, up to
-    about 2x its compile time alone)."""
+def compile_many(items: list[tuple[Any, Callable, tuple]], workers: int = 2) -> dict:
+    """`compile_fn` for several `(key, fn, args)`: each traced (Python, one at a time, in the order
+    given: put the slowest first) and handed at once to a pool of `workers` threads that compile
+    (XLA compiles outside the GIL, mostly on one core). Returns `{key: (compiled, compile_seconds)}`;
+    each time is that program's own lowering plus compilation, measured while others may be
+    compiling (so on a 2-core machine with 2 workers, up to about 2x its compile time alone)."""
     import concurrent.futures as cf
 
     import jax
-
-    def slow_first(item):
-        group, name = item[0], item[1]
-        return ("grad" not in name and "rev" not in name, group != "ode", name)
 
     def comp(lowered, t_lower):
         t0 = time.perf_counter()
@@ -224,15 +219,12 @@ def compile_many(items: list[tuple[str, str, Callable, tuple]], workers: int = 2
 
     futs = {}
     with cf.ThreadPoolExecutor(max_workers=workers) as pool:
-        for group, name, f, args in sorted(items, key=slow_first):
+        for key, f, args in items:
             t0 = time.perf_counter()
             lowered = jax.jit(f).lower(*args)
-            futs[(group, name)] = pool.submit(comp, lowered, time.perf_counter() - t0)
-        out: dict = {}
-        for group, name, _, _ in items:
-            c, t = futs[(group, name)].result()
-            out.setdefault(group, {})[name] = (c, t)
-            _COMPILE_TIMES.append(t)
+            futs[key] = pool.submit(comp, lowered, time.perf_counter() - t0)
+        out = {key: fut.result() for key, fut in futs.items()}
+    _COMPILE_TIMES.extend(t for _, t in out.values())
     return out
 
 
@@ -449,12 +441,9 @@ def reference_rows(C, v, mu, e, n: int, shared: dict, n_check: int = 4) -> dict:
         if np.array_equal(have["C"][: len(rows)], C[rows]):
             return {k: (v_[:n] if k in ("impulse", "C", "rows") else v_) for k, v_ in have.items()}
     helpers = reference_module()
-    rows, ref, ref2, skipped, times = [], [], [], [], []
-    for i in range(len(C)):
-        if len(rows) == n:
-            break
-        t0 = time.perf_counter()
-        r = _with_alarm(
+
+    def reference(i, rtol, stick_tol):
+        return _with_alarm(
             REFERENCE_TIME_LIMIT_S,
             helpers.reference_solve,
             C[i],
@@ -462,25 +451,22 @@ def reference_rows(C, v, mu, e, n: int, shared: dict, n_check: int = 4) -> dict:
             mu[i],
             "newton",
             e[i],
-            rtol=1e-13,
-            stick_tol=1e-12,
+            rtol=rtol,
+            stick_tol=stick_tol,
         )
+
+    rows, ref, ref2, skipped, times = [], [], [], [], []
+    for i in range(len(C)):
+        if len(rows) == n:
+            break
+        t0 = time.perf_counter()
+        r = reference(i, 1e-13, 1e-12)
         dt = time.perf_counter() - t0
         r2 = None
         if r is not None and len(rows) >= n_check:
             r2 = r  # the convergence check runs on the first n_check rows only
         elif r is not None:
-            r2 = _with_alarm(
-                REFERENCE_TIME_LIMIT_S,
-                helpers.reference_solve,
-                C[i],
-                v[i],
-                mu[i],
-                "newton",
-                e[i],
-                rtol=1e-12,
-                stick_tol=1e-11,
-            )
+            r2 = reference(i, 1e-12, 1e-11)
         if r is None or r2 is None:
             skipped.append(i)
             continue
@@ -581,29 +567,8 @@ def compiled_cached(key, fn: Callable, args: tuple):
 
 
 def precompile(items: list[tuple[Any, Callable, tuple]], workers: int = 2) -> None:
-    """Fill `compiled_cached`'s cache for several `(key, fn, args)` at once: traced one after the
-    other, compiled `workers` at a time in threads (see `compile_many`)."""
-    todo = [(k, f, a) for k, f, a in items if k not in _COMPILED]
-    if not todo:
-        return
-    import concurrent.futures as cf
-
-    import jax
-
-    lowered = []
-    for k, f, a in todo:
-        t0 = time.perf_counter()
-        lowered.append((k, jax.jit(f).lower(*a), time.perf_counter() - t0))
-
-    def comp(item):
-        k, lo, t_lower = item
-        t0 = time.perf_counter()
-        return k, lo.compile(), t_lower + time.perf_counter() - t0
-
-    with cf.ThreadPoolExecutor(max_workers=workers) as pool:
-        for k, c, t in pool.map(comp, lowered):
-            _COMPILED[k] = (c, t)
-            _COMPILE_TIMES.append(t)
+    """Fill `compiled_cached`'s cache for several `(key, fn, args)` at once (`compile_many`)."""
+    _COMPILED.update(compile_many([it for it in items if it[0] not in _COMPILED], workers))
 
 
 SOLVERS = ("Tsit5", "Dopri5", "Dopri8")

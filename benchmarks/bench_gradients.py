@@ -77,14 +77,14 @@ def _programs(kind: str, theta, mode: Mode, with_jvp: bool) -> dict:
     return progs
 
 
-def _measure(progs: dict, built: dict, args: tuple, mode: Mode, reps: int) -> dict:
+def _measure(progs: dict, built: dict, kind: str, args: tuple, mode: Mode, reps: int) -> dict:
     import time
 
     import jax
 
     compiled, out, outs = {}, {}, {}
     for k in progs:
-        c, tc = built[k]
+        c, tc = built[(kind, k)]
         t0 = time.perf_counter()
         outs[k] = jax.block_until_ready(c(*args))  # warm-up
         warm = time.perf_counter() - t0
@@ -160,19 +160,27 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
             _programs("ode", theta, mode, not mode.quick),
             (theta, jnp.asarray(C3), jnp.asarray(v3)),
         )
+
     # Every program compiled before any is timed, two at a time in threads (XLA compiles outside the
     # GIL), the slowest first: the ODE path's reverse-mode program alone takes about a minute here.
+    def slow_first(item):
+        (kind, name), _, _ = item
+        return ("grad" not in name, kind != "ode", name)
+
     built = compile_many(
-        [
-            (kind, name, f, args)
-            for kind, (progs, args) in jobs.items()
-            for name, f in progs.items()
-        ],
+        sorted(
+            (
+                ((kind, name), f, args)
+                for kind, (progs, args) in jobs.items()
+                for name, f in progs.items()
+            ),
+            key=slow_first,
+        ),
         workers=1 if mode.smoke else 2,
     )
 
     progs, args = jobs["closed_form"]
-    r = _measure(progs, built["closed_form"], args, mode, reps)
+    r = _measure(progs, built, "closed_form", args, mode, reps)
     res["closed_form"] = {"n": n_cf, "dtype": "float64", **r}
     log(
         f"gradients closed form N={n_cf}: "
@@ -182,7 +190,7 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
         res["ode"] = None
         return res
     progs, args = jobs["ode"]
-    r = _measure(progs, built["ode"], args, mode, pick(mode, 2, 3, 5))
+    r = _measure(progs, built, "ode", args, mode, pick(mode, 2, 3, 5))
     res["ode"] = {"n": n_ode, "dtype": "float64", **r}
     log(f"gradients ODE N={n_ode}: " + ", ".join(f"{k} {x:.2f}" for k, x in r["ratios"].items()))
     return res
