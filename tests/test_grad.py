@@ -33,21 +33,14 @@ import numpy as np
 import pytest
 
 from jaximpact import Ivanov, Newton, Poisson, Stronge, solve, sphere_rebound
+from jaximpact._solution import SCALAR_FIELDS
 
 jax.config.update("jax_enable_x64", True)
 
 from helpers import random_approach, random_spd  # noqa: E402
 
 RULES = (Newton, Poisson, Stronge, Ivanov)
-FIELDS = (
-    "energy_change",
-    "energy_change_integral",
-    "normal_work",
-    "p_compression",
-    "p_min_energy",
-    "p_end",
-    "p_stick",
-)
+FIELDS = tuple(f for f in SCALAR_FIELDS if f not in ("stuck", "reversed"))  # the float ones
 COEFFICIENTS = ("newton", "poisson", "stronge", "ivanov")
 ROWS = (
     480  # every batched planar call has this many rows (padded): each transformation compiles once
@@ -357,21 +350,25 @@ def stick_at_compression_end_cases():
     return np.array(cases)
 
 
-def test_gradients_at_stick_exactly_at_the_end_are_one_sided():
+def check_switch_is_one_sided(f, X, coincide):
+    """At a regime switch (the rows `X`): the fields named in each pair of `coincide` are equal, the
+    two one-sided derivatives differ (the switch is real), and forward mode gives one of them for
+    every field; reverse mode is as finite and equals forward mode."""
     names = output_names(2)
-    X = stick_at_end_cases()
-    f = contact_fn(Poisson, 2)
     J, right, left, values = one_sided(f, X, 1e-7)
     assert np.all(np.isfinite(J))
     out = dict(zip(names, values.T))
-    np.testing.assert_allclose(out["p_stick"], out["p_end"], rtol=1e-12)
-    # the switch is real: the two sides differ
+    for a, b in coincide:
+        np.testing.assert_allclose(out[a], out[b], rtol=1e-12)
     assert np.max(np.abs(right - left)) > 1e-2
     assert_one_sided(J, right, left, names)
-    # reverse mode equally finite and equal to forward mode
     J_rev = reverse(f, X)
     assert np.all(np.isfinite(J_rev))
     np.testing.assert_allclose(J_rev, J, rtol=1e-9, atol=1e-12)
+
+
+def test_gradients_at_stick_exactly_at_the_end_are_one_sided():
+    check_switch_is_one_sided(contact_fn(Poisson, 2), stick_at_end_cases(), [("p_stick", "p_end")])
 
 
 def test_gradients_at_stick_exactly_at_the_end_of_compression():
@@ -379,19 +376,11 @@ def test_gradients_at_stick_exactly_at_the_end_of_compression():
     # p_min_energy included, has one of the one-sided gradients (p_min_energy used to keep d p_stick
     # but drop d Z(p_stick) when rounding put I0 at offset 0 of the stick phase: -0.605 against the
     # one-sided 0 and -0.335 for d/dmu)
-    names = output_names(2)
-    X = stick_at_compression_end_cases()
-    f = contact_fn(Newton, 2)
-    J, right, left, values = one_sided(f, X, 1e-7)
-    assert np.all(np.isfinite(J))
-    out = dict(zip(names, values.T))
-    np.testing.assert_allclose(out["p_stick"], out["p_compression"], rtol=1e-12)
-    np.testing.assert_allclose(out["p_min_energy"], out["p_compression"], rtol=1e-12)
-    assert np.max(np.abs(right - left)) > 1e-2
-    assert_one_sided(J, right, left, names)
-    J_rev = reverse(f, X)
-    assert np.all(np.isfinite(J_rev))
-    np.testing.assert_allclose(J_rev, J, rtol=1e-9, atol=1e-12)
+    check_switch_is_one_sided(
+        contact_fn(Newton, 2),
+        stick_at_compression_end_cases(),
+        [("p_stick", "p_compression"), ("p_min_energy", "p_compression")],
+    )
 
 
 def test_gradients_never_nan_planar():

@@ -50,15 +50,18 @@ def _found(test):
     return test
 
 
+def _property(test):
+    """A property over random contacts (`contact`), with the found cases, under `SETTINGS`."""
+    return SETTINGS(given(contact)(_found(test)))
+
+
 def _path(seed, dim, mu, kind, k):
     C, v = _spd(seed, dim), _velocity(seed, dim)
     rule = RULES[kind](k)
     return C, v, ji.impulse_path(C, v, mu=mu, rule=rule, num=241)
 
 
-@SETTINGS
-@given(contact)
-@_found
+@_property
 def test_theorem_1_Z_increases(args):
     seed, dim, mu, kind, k = args
     C, v, path = _path(seed, dim, mu, kind, k)
@@ -68,9 +71,7 @@ def test_theorem_1_Z_increases(args):
     assert np.all(np.diff(Z) > -1e-9 * scale)
 
 
-@SETTINGS
-@given(contact)
-@_found
+@_property
 def test_theorem_2_Z_prime_non_increasing(args):
     seed, dim, mu, kind, k = args
     C, v, path = _path(seed, dim, mu, kind, k)
@@ -80,9 +81,7 @@ def test_theorem_2_Z_prime_non_increasing(args):
     assert np.all(np.diff(Z, 2) < 1e-8 * scale)
 
 
-@SETTINGS
-@given(contact)
-@_found
+@_property
 def test_energetic_and_poisson_rules_never_create_energy(args):
     # Corollary of Theorem 2 (kappa <= 1), and the energetic definitions (section 4)
     seed, dim, mu, kind, k = args
@@ -94,9 +93,7 @@ def test_energetic_and_poisson_rules_never_create_energy(args):
     assert float(sol.energy_change) <= 1e-9 * scale
 
 
-@SETTINGS
-@given(contact)
-@_found
+@_property
 def test_kelvin_equals_integral_of_Z_and_V_plus(args):
     seed, dim, mu, kind, k = args
     C, v = _spd(seed, dim), _velocity(seed, dim)
@@ -114,9 +111,7 @@ def test_kelvin_equals_integral_of_Z_and_V_plus(args):
     )
 
 
-@SETTINGS
-@given(contact)
-@_found
+@_property
 def test_impulse_stays_in_the_friction_cone(args):
     seed, dim, mu, kind, k = args
     C, v, path = _path(seed, dim, mu, kind, k)
