@@ -19,6 +19,10 @@ own condition, then stick), so no sign or norm discontinuity is ever inside a ve
 issue 729) and two conditions of one solve never race (diffrax issue 639: the milestone is first in
 pytree order, and a stick that a milestone's step overtook is seen at the next start).
 
+Each event is located by bisection on the last step's dense output, but the state there is re-stepped
+from the start of that step and moved onto the condition's root by one Newton step (`_polish`):
+Dopri8's dense output is accurate to only 10-140 x rtol, its steps to about rtol.
+
 Milestones, in order: `I1` (`V_n = 0`), `I0` (`Z = 0`), and the rule's end from the latest milestone
 before it. What the slip phase does not reach (it stuck first) is located on the following linear phase
 by `_closed_form`.
@@ -60,6 +64,87 @@ class OdeOptions(eqx.Module):
     max_steps: int = eqx.field(static=True)
     stick_tol: Float[Array, ""] | float
     adjoint: dfx.AbstractAdjoint
+
+
+class _KeepStepStart(dfx.AbstractAdaptiveSolver, dfx.AbstractWrappedSolver):
+    """`solver`, also keeping the start `(t, y, solver state)` of the last accepted step in its state,
+    so that a milestone found on the last step's dense output can be re-stepped to exactly (see
+    `_polish`). The dense output of Dopri8 has per-step error O(h^6) where its steps have O(h^9):
+    the state read from it at an event is off by 10-140 x rtol, the re-stepped state is not."""
+
+    solver: dfx.AbstractAdaptiveSolver
+
+    @property
+    def term_structure(self):
+        return self.solver.term_structure
+
+    @property
+    def interpolation_cls(self):  # pyright: ignore
+        return self.solver.interpolation_cls
+
+    @property
+    def term_compatible_contr_kwargs(self):
+        return self.solver.term_compatible_contr_kwargs
+
+    def order(self, terms):
+        return self.solver.order(terms)
+
+    def strong_order(self, terms):
+        return self.solver.strong_order(terms)
+
+    def error_order(self, terms):
+        return self.solver.error_order(terms)
+
+    def init(self, terms, t0, t1, y0, args):
+        state = self.solver.init(terms, t0, t1, y0, args)
+        return state, t0, y0, state
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        state = solver_state[0]
+        y1, err, dense, new_state, result = self.solver.step(
+            terms, t0, t1, y0, args, state, made_jump
+        )
+        return y1, err, dense, (new_state, t0, y0, state), result
+
+    def func(self, terms, t0, y0, args):
+        return self.solver.func(terms, t0, y0, args)
+
+    # `diffeqsolve` reads (and sets) these on the solver it is given: `isinstance` checks of a wrapped
+    # solver are forwarded to the wrapped one, so an implicit or Runge-Kutta `solver` is asked for them.
+    @property
+    def root_finder(self):
+        return self.solver.root_finder  # pyright: ignore
+
+    @property
+    def scan_kind(self):
+        return self.solver.scan_kind  # pyright: ignore
+
+
+def _steppable(solver):
+    """`solver` ready to step outside `diffeqsolve`. A Runge-Kutta solver's stages default to a
+    checkpointed loop, a `custom_vjp` that forward mode (`jax.jvp`, `jacfwd`) cannot go through, and
+    a plain `lax` loop has no reverse mode; `diffeqsolve` picks one per adjoint, and for one step
+    outside it the bounded loop serves both modes."""
+    if isinstance(solver, dfx.AbstractRungeKutta) and solver.scan_kind is None:
+        return eqx.tree_at(lambda s: s.scan_kind, solver, "bounded", is_leaf=lambda x: x is None)
+    return solver
+
+
+def _with_controller_tols(solver, controller: dfx.PIDController):
+    """What `diffeqsolve` does to an implicit solver whose root finder takes the step-size controller's
+    tolerances (`diffrax.with_stepsize_controller_tols`), done here because `_polish` steps the
+    solver outside `diffeqsolve`."""
+    if not isinstance(solver, dfx.AbstractImplicitSolver):
+        return solver
+    values = {"rtol": controller.rtol, "atol": controller.atol, "norm": controller.norm}
+    names = [
+        k for k in values if type(getattr(solver.root_finder, k)).__name__ == "_UseStepSizeTol"
+    ]
+    return eqx.tree_at(
+        lambda s: tuple(getattr(s.root_finder, k) for k in names),
+        solver,
+        tuple(values[k] for k in names),
+    )
 
 
 class StageResult(NamedTuple):
@@ -146,23 +231,27 @@ def _stage(y0, a, active, Cn, vn, mu, opts: OdeOptions) -> StageResult:
     already = _first_of(None, y0, args) >= 0
     # An inactive stage (or one already there) is a zero-length solve: no steps, y unchanged.
     t1 = jnp.where(active & ~already, jnp.asarray(1e12, dtype), 0.0)
+    term = dfx.ODETerm(_vector_field)
+    controller = dfx.PIDController(rtol=opts.rtol, atol=opts.atol)
+    inner = _with_controller_tols(opts.solver, controller)
     sol = dfx.diffeqsolve(
-        dfx.ODETerm(_vector_field),
-        opts.solver,
+        term,
+        _KeepStepStart(inner),
         t0=jnp.zeros((), dtype),
         t1=t1,
         dt0=None,
         y0=y0,
         args=args,
-        saveat=dfx.SaveAt(t1=True),
-        stepsize_controller=dfx.PIDController(rtol=opts.rtol, atol=opts.atol),
+        saveat=dfx.SaveAt(t1=True, solver_state=True),
+        stepsize_controller=controller,
         event=event,
         max_steps=opts.max_steps,
         adjoint=opts.adjoint,
         throw=False,
     )
-    y = sol.ys[-1]  # pyright: ignore
     fired = active & (already | sol.event_mask)  # pyright: ignore
+    ran = fired & ~already & (sol.stats["num_steps"] > 0)  # pyright: ignore
+    y = _polish(term, _steppable(inner), sol, args, ran)
     hit_t = _target(None, y, args) >= _stick(None, y, args)
     hit = fired & hit_t
     stick = fired & (~hit_t)
@@ -172,6 +261,30 @@ def _stage(y0, a, active, Cn, vn, mu, opts: OdeOptions) -> StageResult:
     failed = jnp.where(active, failed, 0)
     steps = jnp.asarray(sol.stats["num_steps"], jnp.int32)  # pyright: ignore
     return StageResult(y, hit, stick, steps, jnp.asarray(failed, jnp.int32))
+
+
+def _polish(term, solver, sol, args, ran):
+    """The state at the event, re-stepped from the start of the last accepted step to the event's
+    time (which the bisection found on the dense output), then moved by one Newton step of the event
+    condition along the vector field onto the condition's root on the accurate trajectory.
+
+    The Newton step is linear in the (stopped) bisection time, so the derivative of the result is the
+    implicit-function one, `-(dh/dtheta) / (dh/ds)`, whichever time the bisection returned.
+    """
+    y_dense = sol.ys[-1]
+    _, t_k, y_k, state_k = sol.solver_state
+    s_e = jax.lax.stop_gradient(sol.ts[-1])
+    t_k = jax.lax.stop_gradient(t_k)
+    y_acc, *_ = solver.step(term, t_k, s_e, y_k, args, state_k, False)
+    f = _vector_field(s_e, y_acc, args)
+    g, dg = jax.jvp(lambda y: _first_of(None, y, args), (y_acc,), (f,))
+    # The correction is the dense output's error divided by the condition's slope: tiny next to the
+    # step. Where the slope nearly vanishes (a near-double root, an event at the step's very start)
+    # the re-stepped state is kept as it is.
+    ds = safe_div(-g, dg, dg > 0, 0.0).astype(y_acc.dtype)  # conditions are in the default dtype
+    ds = jnp.where(jnp.abs(ds) <= 1e-3 * (s_e - t_k), ds, 0.0)
+    y_new = y_acc + f * ds
+    return jnp.where(ran, y_new, y_dense)
 
 
 def _close_sliver(y, Cn, vn, mu):

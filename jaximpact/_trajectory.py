@@ -6,7 +6,9 @@ asked (the paper's figures and theorems live on the extended path: Theorem 1's `
 
 On closed-form paths every sample is exact. On an integrated slip phase the samples come from the
 dense interpolant of the same regularised solve (`_slip_ode`), inverted from `s` to `p` by bisection
-(`p(s)` is increasing), and are as accurate as the solve.
+(`p(s)` is increasing). Dopri8's dense output is less accurate than its steps, which `solve` avoids
+at its milestones (`_slip_ode._polish`) and a plot does not need to: the samples are tested to
+100 x rtol against the solve's milestones (`tests/test_slip_ode.py`).
 """
 
 import diffrax as dfx

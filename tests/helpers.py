@@ -64,7 +64,7 @@ def _theta0(K, c, mu):
     return x / np.linalg.norm(x)
 
 
-def reference_solve(C, v, mu, rule_name, coef, rtol=1e-12, stick_tol=1e-10):
+def reference_solve(C, v, mu, rule_name, coef, rtol=1e-13, stick_tol=1e-12):
     """Solve one contact independently of the library: scipy DOP853 in p = I_n with the slip direction
     theta = V_tau / |V_tau| (1.3), stop at |V_tau| = stick_tol |V-|, then the exact linear phase after
     it; milestones by brentq on the dense output."""

@@ -111,15 +111,18 @@ def test_mu_1e3_sticks_like_infinite_friction():
     np.testing.assert_allclose(s.v_plus[:2], [0.0, 0.0], atol=1e-9)
 
 
-def test_ill_conditioned_against_reference():
-    from helpers import reference_solve
-
+def test_ill_conditioned_converges_in_rtol():
+    # cond(C) = 1e8 takes the stiff solver. The scipy reference (integrating in p) cannot check it:
+    # at rtol 1e-12 and 1e-13 it differs from itself by 1.4e-7 relative (and takes 25 s). The
+    # library's answer is checked by convergence instead: rtol 1e-9 against the default 1e-11
+    # (measured: 6e-14 relative; bound 10 x the looser rtol), and by Kelvin = integral of Z.
     C, v, mu = CASES["ill_conditioned"]
     s = ji.solve(C, v, mu=mu, rule=ji.Poisson(0.5))
-    assert bool(s.ok) and bool(s.used_ode)
-    # compare with the frictionless-limit-free invariant: V+ = V- + C I and Kelvin vs integral of Z
+    loose = ji.solve(C, v, mu=mu, rule=ji.Poisson(0.5), rtol=1e-9, atol=1e-11)
+    assert bool(s.ok) and bool(s.used_ode) and bool(loose.ok)
+    scale = float(np.linalg.norm(s.impulse))
+    np.testing.assert_allclose(loose.impulse, s.impulse, rtol=0, atol=1e-8 * scale)
     assert abs(float(s.energy_change) - float(s.energy_change_integral)) < 1e-8 * float(v @ v)
-    del reference_solve
 
 
 def test_zero_coefficient_and_no_impact_gradients_finite():
@@ -156,10 +159,9 @@ def test_tiny_mu_tends_to_frictionless(rule):
     for mu in (1e-300, 1.8e-197, 1e-30, 1e-17, 1e-15):
         s = ji.solve(C, v, mu=mu, rule=rule, throw=False)
         assert bool(s.ok), (mu, ji.status_message(s.status))
-        # the turning 3-D path is integrated. Newton's and Poisson's ends are exact here (V_n and p
-        # are linear invariants of the integrator); energetic ends read W or E at the event from
-        # diffrax's Dopri8 dense output, whose error per step is O(h^6), not the step's O(h^9): 15 to
-        # 130 x rtol measured on this contact, hence 300 x the default rtol (1e-11), relative to |I|
-        # (README, "Accuracy")
+        # the turning 3-D path is integrated: within the ODE path's stated 10 x rtol (default rtol
+        # 1e-11) relative to |I|. Measured: 1e-14 for every rule. Before events were re-stepped
+        # (`_slip_ode._polish`) energetic ends read W or E from Dopri8's dense output and were
+        # 15-130 x rtol off here (README, "Accuracy").
         scale = float(np.linalg.norm(ref.impulse))
-        np.testing.assert_allclose(s.impulse, ref.impulse, rtol=0, atol=3e-9 * scale)
+        np.testing.assert_allclose(s.impulse, ref.impulse, rtol=0, atol=1e-10 * scale)

@@ -1,7 +1,9 @@
 """The integrated 3-D slip phase against an independent high-accuracy integration (scipy DOP853 in
-p = I_n at rtol 1e-12, `helpers.reference_solve`), and against the closed form where the slip
-direction cannot turn. The stated accuracy of the ODE path is 10 x rtol (default rtol 1e-11):
-checked to 1e-9 relative to the impulse, the reference's own error being ~1e-10."""
+p = I_n at rtol 1e-13, stick threshold 1e-12, `helpers.reference_solve`), and against the closed
+form where the slip direction cannot turn. The stated accuracy of the ODE path is 10 x rtol (default
+rtol 1e-11): checked to 1e-10 relative to the impulse. The reference's own error is at most 5e-12
+on the 52 default cases (measured against rtol 3e-14, threshold 1e-13); at its former rtol 1e-12,
+threshold 1e-10 it was 4e-10, too coarse to check 10 x rtol."""
 
 import jax
 import jax.numpy as jnp
@@ -11,6 +13,8 @@ from helpers import random_approach, random_spd, reference_solve
 
 import jaximpact as ji
 
+# 10 x the default rtol (1e-11)
+TOL = 1e-10
 RULES = {"newton": ji.Newton, "poisson": ji.Poisson, "stronge": ji.Stronge, "ivanov": ji.Ivanov}
 KIND = {"newton": 0, "poisson": 1, "stronge": 2, "ivanov": 3}
 
@@ -104,22 +108,66 @@ def _check_against_reference(cases, tol_rel):
         )
         assert abs(float(sol.normal_work[i]) - ref.normal_work) <= tol_rel * energy_scale
         if np.isfinite(ref.p_stick):
-            assert abs(float(sol.p_stick[i]) - ref.p_stick) <= 1e-7 * scale
+            # the slip phase stops at |V_tau| = 10 rtol |V-| and closes the sliver analytically
+            assert abs(float(sol.p_stick[i]) - ref.p_stick) <= tol_rel * scale
     assert checked >= 0.95 * len(cases)
     return sol
 
 
 def test_ode_path_against_reference_50_cases_all_rules():
     cases = _cases(52, seed=20261213)
-    sol = _check_against_reference(cases, tol_rel=1e-9)
+    sol = _check_against_reference(cases, tol_rel=TOL)
     # the sample exercises stick, slip to the end, and resumption
     assert np.asarray(sol.stuck).any() and (~np.asarray(sol.stuck)).any()
     assert np.asarray(sol.reversed).any()
 
 
+def test_ode_path_float32_within_10_rtol():
+    # float32's default rtol is 1e-5; the float64 solve (checked above to 1e-10) is the reference.
+    # Measured on these 54 cases: 1.2e-5 on the impulse, 3.5e-6 on p_end (relative to |I|).
+    cases = _cases(52, seed=20261213)
+
+    def batch(dtype):
+        Cs = jnp.asarray(np.stack([c[0] for c in cases]), dtype)
+        vs = jnp.asarray(np.stack([c[1] for c in cases]), dtype)
+        mus = jnp.asarray([c[2] for c in cases], dtype)
+        kinds = jnp.asarray([KIND[c[3]] for c in cases])
+        coefs = jnp.asarray([c[4] for c in cases], dtype)
+        return _solve_batch(Cs, vs, mus, kinds, coefs)
+
+    ref, sol = batch(jnp.float64), batch(jnp.float32)
+    assert sol.impulse.dtype == jnp.float32 and np.all(np.asarray(sol.ok))
+    assert np.asarray(sol.used_ode).sum() >= len(cases) - 2
+    scale = np.linalg.norm(np.asarray(ref.impulse), axis=1)
+    err = np.abs(np.asarray(sol.impulse, float) - np.asarray(ref.impulse)).max(axis=1) / scale
+    assert err.max() <= 10 * 1e-5, err.max()
+    for field in ("p_compression", "p_min_energy", "p_end"):
+        d = np.abs(np.asarray(getattr(sol, field), float) - np.asarray(getattr(ref, field)))
+        assert np.all(d <= 10 * 1e-5 * scale), field
+
+
+def test_impulse_path_samples_agree_with_the_solve():
+    # impulse_path samples the slip phase from the dense output, which `solve` does not use at its
+    # milestones (they are re-stepped): the samples at I1 and I2 agree with the solve to 100 x rtol
+    # (measured: 6e-11 relative, median 2e-13)
+    checked = 0
+    for C, v, mu, name, k in _cases(24, seed=11):
+        rule = RULES[name](k)
+        sol = ji.solve(C, v, mu=mu, rule=rule)
+        p = np.array([0.0, float(sol.p_compression), float(sol.p_end)])
+        if not (bool(sol.used_ode) and p[1] < p[2]):
+            continue
+        path = ji.impulse_path(C, v, mu=mu, rule=rule, p=p)
+        scale = float(np.linalg.norm(np.asarray(sol.impulse)))
+        np.testing.assert_allclose(path.impulse[-1], sol.impulse, rtol=0, atol=1e-9 * scale)
+        assert abs(float(path.velocity[1, -1])) <= 1e-9 * float(np.linalg.norm(v))  # V_n(I1) = 0
+        checked += 1
+    assert checked >= 20
+
+
 @pytest.mark.slow
 def test_ode_path_against_reference_200_more_cases():
-    _check_against_reference(_cases(200, seed=7), tol_rel=1e-9)
+    _check_against_reference(_cases(200, seed=7), tol_rel=TOL)
 
 
 def test_turn_by_more_than_90_degrees_then_stick():
