@@ -27,17 +27,18 @@ PathChoice = Literal["auto", "closed_form", "ode"]
 
 
 def default_tolerances(dtype) -> dict[str, float]:
-    """The accuracy defaults for a dtype: float64 reaches about 1e-10 relative on the ODE path;
-    float32 about 1e-4 (see the README's accuracy table)."""
+    """The accuracy defaults for a dtype: the ODE path is then within 10 x rtol relative to the impulse,
+    1e-10 in float64 and 1e-4 in float32 (tested; measured 1.1e-11 and 3.2e-5: the README's accuracy
+    table)."""
     if jnp.dtype(dtype) == jnp.float64:
         return dict(rtol=1e-11, atol=1e-13)
     return dict(rtol=1e-5, atol=1e-7)
 
 
 def default_solver(dtype) -> dfx.AbstractAdaptiveSolver:
-    """Dopri8 in float64 (about 4x fewer steps than Tsit5 at rtol 1e-10, measured on random turning
-    contacts; its error at a given rtol is larger, see benchmarks/README.md); Tsit5 in float32, where
-    an 8th-order method has nothing to gain."""
+    """Dopri8 in float64 (3x to 7x fewer mean steps than Tsit5 at rtol 1e-9 to 1e-12 on random turning
+    contacts, and at equal rtol a far smaller error: benchmarks/README.md); Tsit5 in float32, where an
+    8th-order method has nothing to gain."""
     return dfx.Dopri8() if jnp.dtype(dtype) == jnp.float64 else dfx.Tsit5()
 
 
