@@ -66,13 +66,18 @@ def _cases(n, seed):
     return out
 
 
-def _check_against_reference(cases, tol_rel):
-    Cs = jnp.asarray(np.stack([c[0] for c in cases]))
-    vs = jnp.asarray(np.stack([c[1] for c in cases]))
-    mus = jnp.asarray([c[2] for c in cases])
+def _solve_cases(cases, dtype=jnp.float64):
+    """`_cases` solved as one vmapped batch in `dtype`."""
+    Cs = jnp.asarray(np.stack([c[0] for c in cases]), dtype)
+    vs = jnp.asarray(np.stack([c[1] for c in cases]), dtype)
+    mus = jnp.asarray([c[2] for c in cases], dtype)
     kinds = jnp.asarray([KIND[c[3]] for c in cases])
-    coefs = jnp.asarray([c[4] for c in cases])
-    sol = _solve_batch(Cs, vs, mus, kinds, coefs)
+    coefs = jnp.asarray([c[4] for c in cases], dtype)
+    return _solve_batch(Cs, vs, mus, kinds, coefs)
+
+
+def _check_against_reference(cases, tol_rel):
+    sol = _solve_cases(cases)
     assert np.all(np.asarray(sol.ok))
     assert np.asarray(sol.used_ode).sum() >= len(cases) - 2
     checked = 0
@@ -126,16 +131,7 @@ def test_ode_path_float32_within_10_rtol():
     # float32's default rtol is 1e-5; the float64 solve (checked above to 1e-10) is the reference.
     # Measured on these 54 cases: 1.2e-5 on the impulse, 3.5e-6 on p_end (relative to |I|).
     cases = _cases(52, seed=20261213)
-
-    def batch(dtype):
-        Cs = jnp.asarray(np.stack([c[0] for c in cases]), dtype)
-        vs = jnp.asarray(np.stack([c[1] for c in cases]), dtype)
-        mus = jnp.asarray([c[2] for c in cases], dtype)
-        kinds = jnp.asarray([KIND[c[3]] for c in cases])
-        coefs = jnp.asarray([c[4] for c in cases], dtype)
-        return _solve_batch(Cs, vs, mus, kinds, coefs)
-
-    ref, sol = batch(jnp.float64), batch(jnp.float32)
+    ref, sol = _solve_cases(cases), _solve_cases(cases, jnp.float32)
     assert sol.impulse.dtype == jnp.float32 and np.all(np.asarray(sol.ok))
     assert np.asarray(sol.used_ode).sum() >= len(cases) - 2
     scale = np.linalg.norm(np.asarray(ref.impulse), axis=1)
