@@ -3,6 +3,7 @@ high-accuracy reference solver (numpy + scipy, integrating in p = I_n directly, 
 variable the library uses)."""
 
 import dataclasses
+import time
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -64,10 +65,18 @@ def _theta0(K, c, mu):
     return x / np.linalg.norm(x)
 
 
-def reference_solve(C, v, mu, rule_name, coef, rtol=1e-13, stick_tol=1e-12):
+class ReferenceTooSlow(Exception):
+    """`reference_solve` ran past its `time_limit_s`."""
+
+
+def reference_solve(C, v, mu, rule_name, coef, rtol=1e-13, stick_tol=1e-12, time_limit_s=None):
     """Solve one contact independently of the library: scipy DOP853 in p = I_n with the slip direction
     theta = V_tau / |V_tau| (1.3), stop at |V_tau| = stick_tol |V-|, then the exact linear phase after
-    it; milestones by brentq on the dense output."""
+    it; milestones by brentq on the dense output.
+
+    Near the stick boundary (`|K^-1 c|` close to `mu`) the slip phase is stiff in `p` and the explicit
+    integration can take minutes; `time_limit_s` then raises `ReferenceTooSlow`."""
+    deadline = None if time_limit_s is None else time.monotonic() + time_limit_s
     C = np.asarray(C, float)
     v = np.asarray(v, float)
     dim = len(v)
@@ -78,6 +87,8 @@ def reference_solve(C, v, mu, rule_name, coef, rtol=1e-13, stick_tol=1e-12):
         return v + C @ np.concatenate([It, [p]])
 
     def rhs(p, y):
+        if deadline is not None and time.monotonic() > deadline:
+            raise ReferenceTooSlow(f"reference_solve: over {time_limit_s} s")
         V = V_of(y[: dim - 1], p)
         vt = V[:-1]
         w = np.linalg.norm(vt)

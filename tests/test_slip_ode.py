@@ -9,12 +9,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import random_approach, random_spd, reference_solve
+from helpers import ReferenceTooSlow, random_approach, random_spd, reference_solve
 
 import jaximpact as ji
 
 # 10 x the default rtol (1e-11)
 TOL = 1e-10
+# the reference takes 0.1-2.5 s on most cases; a few at the stick boundary take minutes
+REFERENCE_TIME_LIMIT_S = 20.0
 RULES = {"newton": ji.Newton, "poisson": ji.Poisson, "stronge": ji.Stronge, "ivanov": ji.Ivanov}
 KIND = {"newton": 0, "poisson": 1, "stronge": 2, "ivanov": 3}
 
@@ -83,8 +85,10 @@ def _check_against_reference(cases, tol_rel):
     checked = 0
     for i, (C, v, mu, name, coef) in enumerate(cases):
         try:
-            ref = reference_solve(C, v, mu, name, coef)
-        except ValueError:  # the scipy reference's own root bracketing failed: not a library result
+            ref = reference_solve(C, v, mu, name, coef, time_limit_s=REFERENCE_TIME_LIMIT_S)
+        except (ValueError, ReferenceTooSlow):
+            # the scipy reference's own root bracketing failed, or its integration in p is too stiff
+            # (at the stick boundary): not a library result
             continue
         checked += 1
         scale = np.linalg.norm(ref.impulse)
