@@ -10,6 +10,7 @@ import importlib
 import json
 import math
 import sys
+from typing import Any
 
 _SUBCOMMAND_MODULES = ("jaximpact._cli_fit", "jaximpact._cli_sweep")
 
@@ -225,9 +226,9 @@ def _cmd_solve(args) -> int:
             )
     C = _parse_matrix(args.C) if args.C else spec.get("C")
     v = _parse_vector(args.v_minus, "v-minus") if args.v_minus else spec.get("v_minus")
-    mu = args.mu if args.mu is not None else spec.get("mu")
+    mu: Any = args.mu if args.mu is not None else spec.get("mu")
     rule = args.rule or spec.get("rule", "newton")
-    coef = args.coef if args.coef is not None else spec.get("coef")
+    coef: Any = args.coef if args.coef is not None else spec.get("coef")
     path = args.path or spec.get("path", "auto")
     for name, val in (("C", C), ("v-minus", v), ("mu", mu), ("coef", coef)):
         if val is None:
@@ -287,12 +288,12 @@ def main(argv: list[str] | None = None) -> int:
     except CLIError as e:
         print(f"jaximpact {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # an OSError: caught first (`jaximpact sweep ... | head` is no error)
+        return 0
     except (ValueError, OSError) as e:
         # Loader and validation errors name the file, line, argument and fix: one line, no traceback.
         print(f"jaximpact {args.command}: error: {e}", file=sys.stderr)
         return 2
-    except BrokenPipeError:
-        return 0
     except KeyboardInterrupt:
         return 130
 

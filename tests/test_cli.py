@@ -16,6 +16,21 @@ def test_paper_prints_the_worked_results(capsys):
     assert "1.4308" in out
 
 
+def test_closed_pipe_is_no_error(monkeypatch, capsys):
+    # `jaximpact paper | head -1`: the reader goes away. BrokenPipeError is an OSError, which the CLI
+    # otherwise reports as an error with exit code 2 (pyright found the handler unreachable).
+    class ClosedPipe:
+        def write(self, text):
+            raise BrokenPipeError(32, "Broken pipe")
+
+        def flush(self):
+            pass
+
+    monkeypatch.setattr(sys, "stdout", ClosedPipe())
+    assert main(["paper"]) == 0
+    assert capsys.readouterr().err == ""
+
+
 def test_solve_from_arguments(capsys):
     rc = main(
         [
