@@ -19,6 +19,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.core import Tracer
 from jaxtyping import Array, ArrayLike, Float
 
 from ._custom_types import Mat, Mat3, Scalar, ScalarLike, Vec, Vec3
@@ -57,7 +58,7 @@ _Corners = Float[Array, "8 3"]
 def _is_concrete(*values) -> bool:
     # Validation needs numbers; under jit/vmap/grad the leaves are tracers and the checks are
     # skipped.
-    return not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(values))
+    return not any(isinstance(leaf, Tracer) for leaf in jax.tree.leaves(values))
 
 
 def _dtype(*values):
@@ -225,7 +226,7 @@ class RigidBody(AbstractBody):
     velocity: Vec3
     angular_velocity: Vec3
 
-    rotates: ClassVar[bool] = True
+    rotates: ClassVar[bool] = True  # pyright: ignore[reportIncompatibleVariableOverride]
 
     def __init__(
         self,
@@ -349,7 +350,7 @@ class Particle(AbstractBody):
     mass: Scalar
     velocity: Vec3
 
-    rotates: ClassVar[bool] = False
+    rotates: ClassVar[bool] = False  # pyright: ignore[reportIncompatibleVariableOverride]
 
     def __init__(self, mass: ScalarLike, velocity: Vec3Like | None = None):
         dtype = _dtype(mass, velocity)
@@ -385,7 +386,7 @@ class FixedHalfSpace(AbstractBody):
     body 1).
     """
 
-    rotates: ClassVar[bool] = False
+    rotates: ClassVar[bool] = False  # pyright: ignore[reportIncompatibleVariableOverride]
 
     def point_velocity(self, r: Vec3) -> Vec3:
         return jnp.zeros_like(r)

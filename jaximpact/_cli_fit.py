@@ -7,6 +7,7 @@ table (the README's first command).
 import dataclasses
 import json
 import math
+from typing import Any
 
 from ._cli import CLIError, _enable_x64
 
@@ -107,7 +108,7 @@ def run(args) -> int:
         )
         data = data.with_setup(setup)
 
-    options = dict(
+    options: dict[str, Any] = dict(
         fit=params,
         mu=args.mu,
         min_angle=args.min_angle,

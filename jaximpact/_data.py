@@ -168,9 +168,15 @@ class SphereSetup:
         object.__setattr__(self, "description", " ".join(str(self.description).split()))
 
     @property
+    def _mass(self) -> float:
+        """`mass_kg`, which `__post_init__` always sets (from radius and density if not given)."""
+        assert self.mass_kg is not None
+        return self.mass_kg
+
+    @property
     def inertia_kg_m2(self) -> float:
         """Moment of inertia about a diameter, `inertia_factor * mass_kg * radius_m**2`."""
-        return self.inertia_factor * self.mass_kg * self.radius_m**2
+        return self.inertia_factor * self._mass * self.radius_m**2
 
     def summary(self) -> str:
         """One line: the body's numbers (without the description).
@@ -190,7 +196,7 @@ class SphereSetup:
             kind,
             f"radius {self.radius_m * 1e3:.6g} mm",
             f"density {self.density_kg_m3:.6g} kg/m^3",
-            f"mass {self.mass_kg * 1e3:.4g} g",
+            f"mass {self._mass * 1e3:.4g} g",
         ]
         if not self.particle:
             parts.append(f"J = {self.inertia_factor:.6g} m r^2")

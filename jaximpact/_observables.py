@@ -26,7 +26,7 @@ import jax.numpy as jnp
 from jaxtyping import Array, ArrayLike, Float
 
 from ._closed_form import safe_div, safe_norm
-from ._restitution import AbstractRule
+from ._restitution import AbstractRule, RuleSpec
 from ._solution import Solution
 from ._solve import solve
 
@@ -71,7 +71,7 @@ def sphere_rebound(
     speed_m_s: Float[ArrayLike, ""],
     *,
     mu: Float[ArrayLike, ""] | float | None,
-    rule: AbstractRule,
+    rule: AbstractRule | RuleSpec,
     radius: float | Float[ArrayLike, ""],
     mass: float | Float[ArrayLike, ""],
     inertia: float | Float[ArrayLike, ""] | None = None,

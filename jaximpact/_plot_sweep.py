@@ -9,6 +9,8 @@ Both draw on a new `matplotlib.figure.Figure` (no pyplot state, no GUI backend n
 axes, and return the figure.
 """
 
+from typing import Any
+
 import numpy as np
 
 from ._sweep import REGIMES, SweepResult
@@ -273,14 +275,15 @@ def regime_map(
             else np.zeros(len(sub), bool)
         )
         on_grid = len(ux) * len(uy) == len(sub) and len(sub) > 1 and len(ux) > 1 and len(uy) > 1
+        img = None
         if on_grid:
             ix = np.searchsorted(ux, xs)
             iy = np.searchsorted(uy, ys)
             img = np.full((len(uy), len(ux)), -1)
             img[iy, ix] = codes
             if (img < 0).any():
-                on_grid = False
-        if on_grid:
+                img = None  # not a full grid: scatter instead
+        if img is not None:
             ax.pcolormesh(_edges(ux), _edges(uy), img, cmap=cmap, norm=norm, shading="flat")
         else:
             ax.scatter(xs, ys, c=codes, cmap=cmap, norm=norm, s=18, edgecolors="none")
@@ -290,7 +293,7 @@ def regime_map(
         ax.set_title(rule)
         ax.set_xlabel(_LABELS.get(x, x))
         ax.set_ylabel(_LABELS.get(y, y))
-    handles = [
+    handles: list[Any] = [
         Patch(color=REGIME_COLORS[r], label=r.replace("_", " ")) for r in REGIMES if r in present
     ]
     if any_gain:

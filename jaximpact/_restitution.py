@@ -12,7 +12,7 @@ along the path.
 """
 
 import abc
-from typing import ClassVar, NamedTuple
+from typing import TYPE_CHECKING, ClassVar, NamedTuple
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -47,6 +47,10 @@ class AbstractRule(eqx.Module):
     equation: ClassVar[str] = ""
     #: the name of the coefficient
     symbol: ClassVar[str] = ""
+
+    if TYPE_CHECKING:
+        # every concrete rule is built from its coefficient alone (`RULES[name](coefficient)`)
+        def __init__(self, coefficient: ArrayLike, /) -> None: ...
 
     def __check_init__(self):
         c = self.coefficient
@@ -92,7 +96,7 @@ class Newton(AbstractRule):
     symbol: ClassVar[str] = "e"
 
     def __init__(self, e: ArrayLike):
-        self.coefficient = e
+        self.coefficient = _as_coefficient(e)
 
     @property
     def e(self):
@@ -118,7 +122,7 @@ class Poisson(AbstractRule):
     symbol: ClassVar[str] = "kappa"
 
     def __init__(self, kappa: ArrayLike):
-        self.coefficient = kappa
+        self.coefficient = _as_coefficient(kappa)
 
     @property
     def kappa(self):
@@ -146,7 +150,7 @@ class Stronge(AbstractRule):
     symbol: ClassVar[str] = "eta*"
 
     def __init__(self, eta: ArrayLike):
-        self.coefficient = eta
+        self.coefficient = _as_coefficient(eta)
 
     @property
     def eta(self):
@@ -177,7 +181,7 @@ class Ivanov(AbstractRule):
     symbol: ClassVar[str] = "eta"
 
     def __init__(self, eta: ArrayLike):
-        self.coefficient = eta
+        self.coefficient = _as_coefficient(eta)
 
     @property
     def eta(self):

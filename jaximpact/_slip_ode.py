@@ -72,10 +72,12 @@ class _KeepStepStart(dfx.AbstractAdaptiveSolver, dfx.AbstractWrappedSolver):
     `_polish`). The dense output of Dopri8 has per-step error O(h^6) where its steps have O(h^9):
     the state read from it at an event is off by 10-140 x rtol, the re-stepped state is not."""
 
-    solver: dfx.AbstractAdaptiveSolver
+    # diffrax's own wrappers (`HalfSolver`) declare these the same way; pyright reads the base's
+    # abstract and class variables as incompatible with a field and properties
+    solver: dfx.AbstractAdaptiveSolver  # pyright: ignore[reportIncompatibleVariableOverride]
 
     @property
-    def term_structure(self):
+    def term_structure(self):  # pyright: ignore[reportIncompatibleVariableOverride]
         return self.solver.term_structure
 
     @property
@@ -83,7 +85,7 @@ class _KeepStepStart(dfx.AbstractAdaptiveSolver, dfx.AbstractWrappedSolver):
         return self.solver.interpolation_cls
 
     @property
-    def term_compatible_contr_kwargs(self):
+    def term_compatible_contr_kwargs(self):  # pyright: ignore[reportIncompatibleVariableOverride]
         return self.solver.term_compatible_contr_kwargs
 
     def order(self, terms):
@@ -220,9 +222,11 @@ def _stage(y0, a, active, Cn, vn, mu, opts: OdeOptions) -> StageResult:
     args = dict(C=Cn, v=vn, mu=mu, a=a, delta=jnp.asarray(opts.stick_tol, dtype))
     eps = jnp.finfo(dtype).eps
     root_tol = jnp.maximum(jnp.asarray(opts.rtol, dtype) * 1e-2, 16 * eps)
+    # root tolerances follow rtol, an array (data): Bisection is annotated with floats
+    bisection = optx.Bisection(rtol=root_tol, atol=root_tol, flip=False)  # pyright: ignore
     event = dfx.Event(
         _first_of,
-        root_finder=optx.Bisection(rtol=root_tol, atol=root_tol, flip=False),
+        root_finder=bisection,
         direction=True,
     )
     # A stage whose condition already holds at its start (I0 within rounding of I1 when mu |V_tau| is
@@ -232,7 +236,8 @@ def _stage(y0, a, active, Cn, vn, mu, opts: OdeOptions) -> StageResult:
     # An inactive stage (or one already there) is a zero-length solve: no steps, y unchanged.
     t1 = jnp.where(active & ~already, jnp.asarray(1e12, dtype), 0.0)
     term = dfx.ODETerm(_vector_field)
-    controller = dfx.PIDController(rtol=opts.rtol, atol=opts.atol)
+    # tolerances are arrays (data, traced under jit): PIDController is annotated with floats
+    controller = dfx.PIDController(rtol=opts.rtol, atol=opts.atol)  # pyright: ignore[reportArgumentType]
     inner = _with_controller_tols(opts.solver, controller)
     sol = dfx.diffeqsolve(
         term,

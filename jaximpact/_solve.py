@@ -176,7 +176,7 @@ def solve(
     v_minus: Float[ArrayLike, " dim"],
     *,
     mu: Float[ArrayLike, ""] | float | None,
-    rule: AbstractRule,
+    rule: AbstractRule | RuleSpec,
     rtol: Float[ArrayLike, ""] | None = None,
     atol: Float[ArrayLike, ""] | None = None,
     solver: dfx.AbstractAdaptiveSolver | None = None,
@@ -240,11 +240,13 @@ def solve(
     C = C.astype(dtype)
     v = v.astype(dtype)
     _check_shapes(C, v)
-    muv = None if frictionless else jnp.asarray(mu, dtype)
-    if not frictionless and jnp.ndim(muv) != 0:
-        raise ValueError(
-            f"mu must be a scalar per contact (use jax.vmap for a batch); got {muv.shape}"
-        )
+    muv = None
+    if not frictionless:
+        muv = jnp.asarray(mu, dtype)
+        if jnp.ndim(muv) != 0:
+            raise ValueError(
+                f"mu must be a scalar per contact (use jax.vmap for a batch); got {muv.shape}"
+            )
     if isinstance(rule, RuleSpec):
         # rules as data (kind, coefficient): one compiled solve for a batch that mixes rules
         spec = RuleSpec(jnp.asarray(rule.kind, jnp.int32), jnp.asarray(rule.k, dtype))

@@ -449,6 +449,7 @@ class _Inputs:
                 np.arange(self.grid_shape[axis]).reshape(shape), self.grid_shape
             ).ravel()
             return values[idx]
+        assert self.table is not None  # not a constant and not a grid axis: a table column
         return np.asarray(self.table[name], self.dtype)
 
 
@@ -534,10 +535,12 @@ def clear_cache() -> None:
 class _Placement:
     """Devices, mesh and shardings, and the moves between host and devices."""
 
-    def __init__(self, devices):
+    def __init__(self, devices: Any):
+        if isinstance(devices, bool):
+            raise ValueError(f"devices: a device count, a list of devices or None, got {devices!r}")
         if devices is None:
             devs = list(jax.devices())
-        elif isinstance(devices, (int, np.integer)) and not isinstance(devices, bool):
+        elif isinstance(devices, (int, np.integer)):
             n = int(devices)
             local = jax.local_devices()
             if n < 1:
@@ -569,8 +572,9 @@ class _Placement:
         for k, arr in x.items():
             shape = arr.shape
             index_map = self.batch.addressable_devices_indices_map(shape)
+            # every device of a batch-sharded array holds a slice of rows (never None)
             slices = sorted(
-                (idx[0].indices(shape[0])[:2] for idx in index_map.values()),
+                (idx[0].indices(shape[0])[:2] for idx in index_map.values() if idx is not None),
                 key=lambda s: s[0],
             )
             lo, hi = slices[0][0], slices[-1][1]
@@ -666,6 +670,7 @@ class _Kernel:
         return self
 
     def __call__(self, x_dev, c_dev):
+        assert self._compiled is not None, "compile() first"
         return self._compiled(x_dev, c_dev)
 
 
@@ -1151,7 +1156,7 @@ def _build_plan(scene, grid, table, rules, solve_options, dtype, scene_params) -
     dtype = np.dtype(jnp.result_type(float) if dtype is None else dtype)
     if not np.issubdtype(dtype, np.floating):
         raise ValueError(f"dtype must be a floating dtype, got {dtype}")
-    if dtype == np.float64 and not jax.config.jax_enable_x64:
+    if dtype == np.float64 and not jax.config.read("jax_enable_x64"):
         raise ValueError(
             "dtype=float64 needs 64-bit JAX: jax.config.update('jax_enable_x64', True) at start-up"
         )
@@ -1469,7 +1474,12 @@ def sweep(
     first = compiled(plan.rules[0], "cf", chunk)
     t_compile = first.compile_s
     measured = None if first.memory is None else chunk * io_bytes + first.memory
-    if chunk_size is None and measured is not None and measured > budget - kept_bytes:
+    if (
+        chunk_size is None
+        and first.memory is not None
+        and measured is not None
+        and measured > budget - kept_bytes
+    ):
         # The estimate was too small for this program: shrink to what the budget allows.
         room = budget - kept_bytes - first.memory
         smaller = max(int(room // io_bytes) // unit * unit, unit)
@@ -1566,6 +1576,7 @@ def _execute(
     try:
         pending = launch(jobs[0]) if jobs else None
         for i in range(len(jobs)):
+            assert pending is not None  # launched for job i before the loop or in the last round
             ri, start, n, x, fut = pending
             pending = launch(jobs[i + 1]) if i + 1 < len(jobs) else None
             res = {k: v[:n] for k, v in placement.fetch(fut).items()}
