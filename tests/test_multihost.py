@@ -111,14 +111,5 @@ def test_two_processes_match_one(tmp_path):
                 want = single.codes("regime")
             else:
                 want = single[k]
-            assert_same(got[k], want, k)
-
-
-def assert_same(got, want, name):
-    """Bit for bit: each device computes its rows with the program the single process runs."""
-    if got.dtype.kind == "f":
-        np.testing.assert_array_equal(np.isnan(got), np.isnan(want), err_msg=name)
-        ok = ~np.isnan(want)
-        np.testing.assert_array_equal(got[ok], want[ok], err_msg=name)
-    else:
-        np.testing.assert_array_equal(got, want, err_msg=name)
+            # bit for bit (NaNs at the same rows): each device computes its rows with the program the single process runs
+            np.testing.assert_array_equal(got[k], want, err_msg=k)

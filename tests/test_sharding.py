@@ -99,17 +99,8 @@ def test_four_simulated_devices(tmp_path):
     np.testing.assert_array_equal(got["regime"], r1.codes("regime"))
     for k in got.files:
         if k not in ("status", "regime"):
-            assert_same(got[k], r1[k], k)
-
-
-def assert_same(got, want, name):
-    """Bit for bit: the 4-device program computes each row as the single-device one does."""
-    if got.dtype.kind == "f":
-        np.testing.assert_array_equal(np.isnan(got), np.isnan(want), err_msg=name)
-        ok = ~np.isnan(want)
-        np.testing.assert_array_equal(got[ok], want[ok], err_msg=name)
-    else:
-        np.testing.assert_array_equal(got, want, err_msg=name)
+            # bit for bit (NaNs at the same rows): the 4-device program computes each row as the single-device one does
+            np.testing.assert_array_equal(got[k], r1[k], err_msg=k)
 
 
 @pytest.mark.slow
