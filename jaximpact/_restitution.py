@@ -90,7 +90,7 @@ class Newton(AbstractRule):
     - `e`: the kinematic coefficient of restitution, in [0, 1].
     """
 
-    coefficient: Float[Array, "..."] = eqx.field(converter=_as_coefficient)
+    coefficient: Float[Array, "..."]
     name: ClassVar[str] = "newton"
     equation: ClassVar[str] = "1.5"
     symbol: ClassVar[str] = "e"
@@ -116,7 +116,7 @@ class Poisson(AbstractRule):
     - `kappa`: the kinetic coefficient of restitution, in [0, 1].
     """
 
-    coefficient: Float[Array, "..."] = eqx.field(converter=_as_coefficient)
+    coefficient: Float[Array, "..."]
     name: ClassVar[str] = "poisson"
     equation: ClassVar[str] = "1.4"
     symbol: ClassVar[str] = "kappa"
@@ -144,7 +144,7 @@ class Stronge(AbstractRule):
     - `eta`: the energetic coefficient `eta*`, in [0, 1].
     """
 
-    coefficient: Float[Array, "..."] = eqx.field(converter=_as_coefficient)
+    coefficient: Float[Array, "..."]
     name: ClassVar[str] = "stronge"
     equation: ClassVar[str] = "4.3"
     symbol: ClassVar[str] = "eta*"
@@ -174,7 +174,7 @@ class Ivanov(AbstractRule):
     - `eta`: the energy coefficient, in [-1, 1].
     """
 
-    coefficient: Float[Array, "..."] = eqx.field(converter=_as_coefficient)
+    coefficient: Float[Array, "..."]
     bounds: ClassVar[tuple[float, float]] = (-1.0, 1.0)
     name: ClassVar[str] = "ivanov"
     equation: ClassVar[str] = "4.1"
