@@ -72,7 +72,7 @@ def impulse_path(
     - `C`, `v_minus`, `mu`, `rule`: as for [`jaximpact.solve`][].
     - `num`: the number of samples.
     - `p`: an explicit increasing grid of normal impulses instead (`num` and `p_max` are then
-      ignored), e.g. geometric towards `p_stick` to resolve the swirl before stick (NOTES trap 11).
+      ignored), e.g. geometric towards `p_stick` to resolve the swirl before stick (docs/PAPER_NOTES.md, trap 11).
     - `p_max`: the largest `p` sampled; default `max(I2, I0)` (the end of the collision, or the
       energy minimum if that comes later), so that the path shows both.
     - `solve_options`: passed to `solve` (`rtol`, `atol`, `solver`, `max_steps`, `path`, ...).

@@ -199,7 +199,7 @@ def test_rod_example_of_section_3():
     np.testing.assert_allclose(scene.v_minus, [0.6, -1.0], rtol=0, atol=TOL)
     # The paper's slip phase: dI_tau/dI_n = -1 gives dV_n = 7 I_n, dV_tau = -7 I_n.
     np.testing.assert_allclose(scene.C @ jnp.array([-1.0, 1.0]), [-7.0, 7.0], atol=TOL)
-    # No-slip direction s = C^-1 n: (t, n) = (3/7, 4/7) (NOTES erratum: (4/7, 3/7) in (n, tau)
+    # No-slip direction s = C^-1 n: (t, n) = (3/7, 4/7) (docs/PAPER_NOTES.md, errata: (4/7, 3/7) in (n, tau)
     # order).
     np.testing.assert_allclose(
         jnp.linalg.solve(scene.C, jnp.array([0.0, 1.0])), [3 / 7, 4 / 7], atol=TOL

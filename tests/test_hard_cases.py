@@ -85,7 +85,7 @@ def test_hard_case_is_stable(name, dtype):
 
 def test_grazing_limit_values():
     # grazing 3-D slip: V_n can keep falling; Newton's end is found, I2 finite, and the energy
-    # minimum lies far beyond it (NOTES traps 6, 7)
+    # minimum lies far beyond it (docs/PAPER_NOTES.md, traps 6 and 7)
     C, v, mu = CASES["grazing"]
     s = ji.solve(C, v, mu=mu, rule=ji.Newton(0.5))
     assert float(s.p_end) > 0 and np.isfinite(float(s.coefficients.poisson))

@@ -1,4 +1,4 @@
-"""The paper's worked results (Ivanov 1991), to the exact values of shared/paper/NOTES.md.
+"""The paper's worked results (Ivanov 1991), to the exact values of docs/PAPER_NOTES.md.
 
 Closed-form paths are exact: checked to 1e-12 in float64.
 """
@@ -46,7 +46,7 @@ def test_rod_newton_creates_energy(path):
     assert abs(float(sol.coefficients.ivanov) - 1.179536) < 1e-6
     assert bool(sol.stuck)
     assert abs(float(sol.energy_change_integral) - float(sol.energy_change)) < atol
-    # I_tau on the stick line: 3/4 I_n - (7/4) I*  (NOTES erratum for "- I_4 I*")
+    # I_tau on the stick line: 3/4 I_n - (7/4) I*  (docs/PAPER_NOTES.md, errata: the paper prints "- I_4 I*")
     I_t, I_n = np.asarray(sol.impulse)
     assert abs(I_t - (0.75 * I_n - 1.75 * 0.6 / 7)) < atol
 
@@ -65,7 +65,7 @@ def test_rod_poisson_and_energetic_rules_do_not_create_energy():
 
 
 # Section 5: mu = 0.12, loss coefficients 0.53, 0.32, 0.07 at 0, 45, 75 degrees; the sphere as a
-# particle (C = identity). Exact values from NOTES.md; the paper's rounded ones differ as documented
+# particle (C = identity). Exact values from docs/PAPER_NOTES.md; the paper's rounded ones differ as documented
 # there: kappa at 75 degrees is 1.4308 from the stated inputs (the paper prints 1.49).
 SECTION5 = [
     (0.0, 0.53, 0.685565, 0.685565),
@@ -79,9 +79,9 @@ def test_section5_eta_reproduces_loss(angle, zeta, kappa, eta):
     o = ji.sphere_rebound(
         angle, 10.0, mu=0.12, rule=ji.Ivanov(eta), radius=1.0, mass=1.0, particle=True
     )
-    # NOTES gives eta to 6 decimals: the loss follows to ~1e-6
+    # docs/PAPER_NOTES.md gives eta to 6 decimals: the loss follows to ~1e-6
     assert abs(float(o.loss_coefficient) - zeta) < 2e-6
-    # read in Poisson's terms, the same outcome has the NOTES kappa (> 1 at 75 degrees)
+    # read in Poisson's terms, the same outcome has the kappa of docs/PAPER_NOTES.md (> 1 at 75 degrees)
     assert abs(float(o.solution.coefficients.poisson) - kappa) < 2e-5
     # paper's rounding
     assert round(eta, 2) == {0.0: 0.69, 45.0: 0.69, 75.0: 0.70}[angle]

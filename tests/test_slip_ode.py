@@ -174,7 +174,7 @@ def test_turn_by_more_than_90_degrees_then_stick():
     C, v, mu = (jnp.asarray(x) for x in TURN_90)
     sol = ji.solve(C, v, mu=mu, rule=ji.Newton(0.6))
     assert bool(sol.used_ode) and bool(sol.stuck)
-    # most of the turn happens in the last 1e-6 of the slip phase (the swirl of NOTES trap 11):
+    # most of the turn happens in the last 1e-6 of the slip phase (the swirl of docs/PAPER_NOTES.md, trap 11):
     # sample geometrically towards the stick point
     ps = float(sol.p_stick)
     grid = ps * (1.0 - np.geomspace(1.0, 1e-9, 300))
