@@ -7,9 +7,13 @@ Subcommands: `paper` (the paper's worked results recomputed), `solve` (one impac
 
 import argparse
 import importlib
+import importlib.util
 import json
 import math
+import os
+import re
 import sys
+from pathlib import Path
 from typing import Any
 
 _SUBCOMMAND_MODULES = ("jaximpact._cli_fit", "jaximpact._cli_sweep")
@@ -17,6 +21,152 @@ _SUBCOMMAND_MODULES = ("jaximpact._cli_fit", "jaximpact._cli_sweep")
 
 class CLIError(Exception):
     """A user error: printed as one line, exit status 2."""
+
+
+class HelpFormatter(argparse.HelpFormatter):
+    """Every option's help ends with its default, unless the text already states it."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        default = action.default
+        if (
+            "default" in text
+            or default is None
+            or default is False
+            or default is argparse.SUPPRESS
+            or action.nargs == 0
+        ):
+            return text
+        return f"{text} (default: %(default)s)".lstrip()
+
+
+# --------------------------------------------------------------------------------------------------
+# Output paths, checked before any work
+
+PLOT_FORMATS = (".png", ".pdf", ".svg")
+
+
+def check_output_path(flag: str, path: str, formats: tuple[str, ...], *, plot: bool = False):
+    """Fail now (exit 2, one line) if `path` cannot be written at the end of the work."""
+    target = Path(path)
+    parent = target.parent if str(target.parent) else Path(".")
+    if target.is_dir():
+        raise CLIError(f"{flag}: {path!r} is a directory: give a file name")
+    if not path.lower().endswith(formats):
+        names = ", ".join(formats[:-1]) + f" or {formats[-1]}" if len(formats) > 1 else formats[0]
+        raise CLIError(f"{flag}: {path!r} has an unsupported format: give a name ending in {names}")
+    if not parent.is_dir():
+        raise CLIError(
+            f"{flag}: the directory {str(parent)!r} does not exist: create it first "
+            f"(mkdir -p {parent}) or choose another path"
+        )
+    if not os.access(parent, os.W_OK | os.X_OK) or (
+        target.exists() and not os.access(target, os.W_OK)
+    ):
+        raise CLIError(f"{flag}: {path!r} is not writable: choose another path")
+    if plot and importlib.util.find_spec("matplotlib") is None:
+        raise CLIError(f"{flag} needs matplotlib: pip install 'jaximpact[plot]'")
+
+
+# --------------------------------------------------------------------------------------------------
+# The persistent compilation cache (the command line's programs; the library never configures JAX)
+
+
+def cache_dir() -> Path | None:
+    """Where the command line keeps JAX's compiled programs; None when turned off."""
+    if os.environ.get("JAXIMPACT_NO_CACHE", "").strip() not in ("", "0"):
+        return None
+    if os.environ.get("JAXIMPACT_CACHE_DIR"):
+        return Path(os.environ["JAXIMPACT_CACHE_DIR"]).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "jaximpact" / "jax"
+
+
+def _enable_compilation_cache() -> None:
+    import jax
+
+    if jax.config.jax_compilation_cache_dir:  # the user's own JAX_COMPILATION_CACHE_DIR wins
+        return
+    path = cache_dir()
+    if path is None:
+        return
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError:  # a cache is an optimisation: a read-only home only makes the run slower
+        return
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    # Every program of a command is cached: the small ones too (defaults: 1 s and a size floor).
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+
+
+def version() -> str:
+    try:
+        from importlib.metadata import PackageNotFoundError, version as _metadata_version
+
+        return _metadata_version("jaximpact")
+    except PackageNotFoundError:
+        from . import __version__
+
+        return __version__
+
+
+# --------------------------------------------------------------------------------------------------
+# Negative numbers as option values
+
+# `-0.6,-1`, `-10:10:5`, `-1e3`, `-inf`, `-.5`: a value, not an option.
+_NEGATIVE_VALUE = re.compile(r"-(\d|\.\d|inf|nan)", re.IGNORECASE)
+
+
+def _value_options(parser: argparse.ArgumentParser) -> tuple[set[str], dict[str, Any]]:
+    """The option strings of `parser` that take a value, and its subcommands' parsers."""
+    takes_value, subparsers = set(), {}
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            subparsers.update(action.choices)
+        elif action.option_strings and action.nargs != 0:
+            takes_value.update(action.option_strings)
+    return takes_value, subparsers
+
+
+def join_negative_values(parser: argparse.ArgumentParser, argv: list[str]) -> list[str]:
+    """Write `--opt -0.6,-1` as `--opt=-0.6,-1` for every option that takes a value.
+
+    argparse reads a token that starts with `-` as an option unless it is a plain negative number,
+    so lists (`-0.6,-1`), ranges (`-10:10:5`) and matrices (`-4,3;3,4`) after an option failed with
+    "expected one argument". Options are looked up per subcommand, abbreviations included.
+    """
+    out: list[str] = []
+    takes_value, subparsers = _value_options(parser)
+    options = {s for a in parser._actions for s in a.option_strings}
+    i = 0
+    while i < len(argv):
+        token = argv[i]
+        out.append(token)
+        i += 1
+        if token == "--":
+            out.extend(argv[i:])
+            break
+        if not token.startswith("-"):
+            if token in subparsers:  # the subcommand: its own options from here on
+                sub = subparsers[token]
+                takes_value, subparsers = _value_options(sub)
+                options = {s for a in sub._actions for s in a.option_strings}
+            continue
+        if "=" in token:
+            continue
+        name = token
+        if token.startswith("--") and token not in options:
+            matches = [o for o in options if o.startswith(token)]
+            name = matches[0] if len(matches) == 1 else token
+        if name in takes_value and i < len(argv):
+            value = argv[i]
+            i += 1
+            if _NEGATIVE_VALUE.match(value):
+                out[-1] = f"{token}={value}" if token.startswith("--") else f"{token}{value}"
+            else:
+                out.append(value)
+    return out
 
 
 def _enable_x64():
@@ -70,7 +220,9 @@ def paper_results() -> dict:
     r1, r2 = L * math.cos(phi), L * math.sin(phi)
     C = jnp.array([[1 / m + r1 * r1 / J, -r1 * r2 / J], [-r1 * r2 / J, 1 / m + r2 * r2 / J]])
     v = jnp.array([0.6, -1.0])
-    sol = solve(C, v, mu=1.0, rule=Newton(0.8))
+    # throw=False in this function: programs with JAX host callbacks (equinox's error_if) are not
+    # stored in the persistent compilation cache; the inputs are the paper's, known to be valid.
+    sol = solve(C, v, mu=1.0, rule=Newton(0.8), throw=False)
     rod = {
         "C": [[float(c) for c in row] for row in C],
         "Z0": float(v[1] - 1.0 * abs(v[0])),
@@ -96,7 +248,14 @@ def paper_results() -> dict:
 
         def loss_residual(coef, args, rule_cls):
             o = sphere_rebound(
-                angle, 10.0, mu=0.12, rule=rule_cls(coef), radius=1.0, mass=1.0, particle=True
+                angle,
+                10.0,
+                mu=0.12,
+                rule=rule_cls(coef),
+                radius=1.0,
+                mass=1.0,
+                particle=True,
+                throw=False,
             )
             return o.loss_coefficient - zeta
 
@@ -114,7 +273,9 @@ def paper_results() -> dict:
             kappa = (-B + math.sqrt(B * B - 4 * A * Cq)) / (2 * A)
         sol_eta = optx.root_find(
             lambda x, a: loss_residual(x, a, Ivanov),
-            optx.Bisection(rtol=1e-12, atol=1e-12),
+            # flip=True: the loss falls as eta rises. Stated, not detected: detection adds a check
+            # with a host callback, which keeps the program out of the persistent cache.
+            optx.Bisection(rtol=1e-12, atol=1e-12, flip=True),
             jnp.asarray(0.5),
             options=dict(lower=0.0, upper=1.0),
             throw=False,
@@ -124,7 +285,14 @@ def paper_results() -> dict:
         if kappa <= 1.0:
             check_k = float(
                 sphere_rebound(
-                    angle, 10.0, mu=mu, rule=Poisson(kappa), radius=1.0, mass=1.0, particle=True
+                    angle,
+                    10.0,
+                    mu=mu,
+                    rule=Poisson(kappa),
+                    radius=1.0,
+                    mass=1.0,
+                    particle=True,
+                    throw=False,
                 ).loss_coefficient
             )
         rows.append(
@@ -182,62 +350,128 @@ def _cmd_paper(args) -> int:
 # --------------------------------------------------------------------------------------------------
 # jaximpact solve
 
+_DIMS = "a square 2x2 (planar: components t, n) or 3x3 (t1, t2, n) matrix"
+
+
+def _number(value, name: str, where: str) -> float:
+    """A JSON or command-line value as a float, or an error that names the field."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+        raise CLIError(f"{where}{name}: expected a number, got {json.dumps(value)}")
+    try:
+        return float(value)
+    except ValueError:
+        raise CLIError(f"{where}{name}: expected a number, got {value!r}") from None
+
 
 def _parse_vector(text: str, name: str) -> list[float]:
-    try:
-        vals = [float(x) for x in text.replace(";", ",").split(",") if x.strip()]
-    except ValueError:
-        raise CLIError(f"--{name}: expected comma-separated numbers, got {text!r}") from None
-    return vals
+    return [
+        _number(x.strip(), f"--{name}", "") for x in text.replace(";", ",").split(",") if x.strip()
+    ]
 
 
 def _parse_matrix(text: str) -> list[list[float]]:
     rows = [r for r in text.split(";") if r.strip()]
     try:
-        M = [[float(x) for x in r.split(",")] for r in rows]
+        return [[float(x) for x in r.split(",")] for r in rows]
     except ValueError:
         raise CLIError(
             f"--C: expected rows separated by ';' and entries by ',', got {text!r}"
         ) from None
-    if len({len(r) for r in M}) != 1:
-        raise CLIError(f"--C: rows of unequal length in {text!r}")
+
+
+def _check_matrix(C, name: str, where: str) -> list[list[float]]:
+    if not isinstance(C, list) or not all(isinstance(r, list) for r in C):
+        raise CLIError(f"{where}{name}: expected {_DIMS} (a list of rows), got {json.dumps(C)}")
+    M = [[_number(x, f"{name}[{i}][{j}]", where) for j, x in enumerate(r)] for i, r in enumerate(C)]
+    if len(M) not in (2, 3) or any(len(r) != len(M) for r in M):
+        raise CLIError(
+            f"{where}{name} must be {_DIMS}; got {len(M)} row(s) of lengths {[len(r) for r in M]}"
+        )
     return M
 
 
+def _read_spec(path: str) -> dict:
+    try:
+        with open(path, encoding="utf-8") as f:
+            spec = json.load(f)
+    except FileNotFoundError:
+        raise CLIError(f"{path}: no such file") from None
+    except UnicodeDecodeError:
+        raise CLIError(f"{path}: not a UTF-8 text file; --file takes a JSON object") from None
+    except json.JSONDecodeError as e:
+        raise CLIError(f"{path}: not valid JSON ({e.msg}, line {e.lineno})") from None
+    except OSError as e:
+        raise CLIError(f"{path}: cannot read it ({e.strerror})") from None
+    if not isinstance(spec, dict):
+        raise CLIError(f"{path}: expected a JSON object with keys C, v_minus, mu, rule, coef")
+    return spec
+
+
 def _cmd_solve(args) -> int:
-    _enable_x64()
-    import jax.numpy as jnp
+    spec = _read_spec(args.file) if args.file else {}
+    in_file = f"{args.file}: " if args.file else ""
 
-    from ._restitution import rule_from_name
-    from ._solve import solve
+    def value(arg, key, flag, parse=None):
+        """A field from the command line (named by its flag) or else the JSON file (by its key)."""
+        if arg is not None:
+            return (parse(arg) if parse else arg), flag, ""
+        return spec.get(key), key, in_file
 
-    spec = {}
-    if args.file:
-        try:
-            with open(args.file) as f:
-                spec = json.load(f)
-        except FileNotFoundError:
-            raise CLIError(f"{args.file}: no such file") from None
-        except json.JSONDecodeError as e:
-            raise CLIError(f"{args.file}: not valid JSON ({e.msg}, line {e.lineno})") from None
-        if not isinstance(spec, dict):
-            raise CLIError(
-                f"{args.file}: expected a JSON object with keys C, v_minus, mu, rule, coef"
-            )
-    C = _parse_matrix(args.C) if args.C else spec.get("C")
-    v = _parse_vector(args.v_minus, "v-minus") if args.v_minus else spec.get("v_minus")
-    mu: Any = args.mu if args.mu is not None else spec.get("mu")
+    C, C_name, C_where = value(args.C, "C", "--C", _parse_matrix)
+    v, v_name, v_where = value(
+        args.v_minus, "v_minus", "--v-minus", lambda t: _parse_vector(t, "v-minus")
+    )
+    mu, mu_name, mu_where = value(args.mu, "mu", "--mu")
+    coef, coef_name, coef_where = value(args.coef, "coef", "--coef")
     rule = args.rule or spec.get("rule", "newton")
-    coef: Any = args.coef if args.coef is not None else spec.get("coef")
     path = args.path or spec.get("path", "auto")
     for name, val in (("C", C), ("v-minus", v), ("mu", mu), ("coef", coef)):
         if val is None:
             raise CLIError(f"--{name} is required (on the command line or in the JSON file)")
+    C = _check_matrix(C, C_name, C_where)
+    if not isinstance(v, list):
+        raise CLIError(
+            f"{v_where}{v_name}: expected a list of {len(C)} numbers, got {json.dumps(v)}"
+        )
+    v = [_number(x, f"{v_name}[{i}]", v_where) for i, x in enumerate(v)]
+    if len(v) != len(C):
+        raise CLIError(
+            f"{v_where}{v_name}: expected {len(C)} numbers to match C ({len(C)}x{len(C)}), "
+            f"got {len(v)}"
+        )
+    mu = _number(mu, mu_name, mu_where)
+    coef = _number(coef, coef_name, coef_where)
+    if not isinstance(rule, str):
+        raise CLIError(
+            f"{in_file}rule: expected newton, poisson, stronge or ivanov, got {json.dumps(rule)}"
+        )
+    if path not in ("auto", "closed_form", "ode"):
+        raise CLIError(f"{in_file}path: expected auto, closed_form or ode, got {json.dumps(path)}")
+
+    _enable_x64()
+    import jax.numpy as jnp
+
+    from ._restitution import rule_from_name
+    from ._solution import status_message, status_name
+    from ._solve import solve
+
     try:
-        r = rule_from_name(str(rule), float(coef))
-        sol = solve(jnp.asarray(C, float), jnp.asarray(v, float), mu=float(mu), rule=r, path=path)
+        r = rule_from_name(rule, coef)
+        # throw=False: the status is reported below, and the compiled program has no host callback
+        # (JAX's persistent cache cannot store those).
+        sol = solve(
+            jnp.asarray(C, float), jnp.asarray(v, float), mu=mu, rule=r, path=path, throw=False
+        )
     except (ValueError, TypeError) as e:
         raise CLIError(str(e)) from None
+    status = status_name(sol.status_code)
+    if status not in ("successful", "no_impact"):
+        given = {
+            "negative_mu": f"{mu_name} = {mu:g}",
+            "coefficient_out_of_range": f"{rule} {coef:g}",
+        }
+        note = f" (got {given[status]})" if status in given else ""
+        raise CLIError(status_message(sol.status_code) + note)
     print(json.dumps(solution_to_dict(sol), indent=2))
     return 0
 
@@ -249,21 +483,49 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="jaximpact",
         description="Frictional rigid-body impact in impulse space (Ivanov 1991), in JAX.",
+        epilog=(
+            "Compiled programs are kept in JAX's persistent compilation cache, in "
+            "$XDG_CACHE_HOME/jaximpact/jax (default ~/.cache/jaximpact/jax); JAXIMPACT_CACHE_DIR "
+            "moves it, JAXIMPACT_NO_CACHE=1 or --no-cache turns it off."
+        ),
+        formatter_class=HelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"jaximpact {version()}")
+    parser.add_argument(
+        "--no-cache",
+        action="store_true",
+        help="do not use the persistent compilation cache (also: JAXIMPACT_NO_CACHE=1)",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
-    p = sub.add_parser("paper", help="recompute the paper's worked results")
+    p = sub.add_parser(
+        "paper", help="recompute the paper's worked results", formatter_class=HelpFormatter
+    )
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(func=_cmd_paper)
 
-    s = sub.add_parser("solve", help="one impact from command-line values or a JSON file")
+    s = sub.add_parser(
+        "solve",
+        help="one impact from command-line values or a JSON file",
+        description="Solve one impact and print the solution as JSON. Values on the command "
+        "line override those of --file.",
+        formatter_class=HelpFormatter,
+    )
     s.add_argument("--file", help="JSON file with keys C, v_minus, mu, rule, coef (optional path)")
     s.add_argument("--C", help="matrix C, rows separated by ';', e.g. '4,-3;-3,4'")
     s.add_argument("--v-minus", dest="v_minus", help="relative contact velocity, e.g. '0.6,-1'")
     s.add_argument("--mu", type=float, help="friction coefficient")
-    s.add_argument("--rule", choices=["newton", "poisson", "stronge", "ivanov"])
+    s.add_argument(
+        "--rule",
+        choices=["newton", "poisson", "stronge", "ivanov"],
+        help="the restitution rule (default: newton)",
+    )
     s.add_argument("--coef", type=float, help="the rule's coefficient")
-    s.add_argument("--path", choices=["auto", "closed_form", "ode"])
+    s.add_argument(
+        "--path",
+        choices=["auto", "closed_form", "ode"],
+        help="closed form, ODE, or auto: closed form where it is exact (default: auto)",
+    )
     s.set_defaults(func=_cmd_solve)
 
     for modname in _SUBCOMMAND_MODULES:
@@ -274,15 +536,28 @@ def build_parser() -> argparse.ArgumentParser:
                 continue
             raise
         mod.add_parser(sub)
+    for subparser in sub.choices.values():
+        # Also after the subcommand; SUPPRESS keeps the subcommand from resetting the global flag.
+        subparser.add_argument(
+            "--no-cache",
+            action="store_true",
+            default=argparse.SUPPRESS,
+            help="do not use the persistent compilation cache (also: JAXIMPACT_NO_CACHE=1)",
+        )
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, *, cache: bool | None = None) -> int:
+    """The `jaximpact` command. `cache`: use the persistent compilation cache; by default only when
+    run as the command (`argv` None): a program that calls `main(argv)` keeps its JAX configuration."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    raw = sys.argv[1:] if argv is None else list(argv)
+    args = parser.parse_args(join_negative_values(parser, raw))
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
+    if (argv is None if cache is None else cache) and not args.no_cache:
+        _enable_compilation_cache()
     try:
         return int(args.func(args) or 0)
     except CLIError as e:

@@ -9,7 +9,7 @@ import json
 import math
 from typing import Any
 
-from ._cli import CLIError, _enable_x64
+from ._cli import PLOT_FORMATS, CLIError, HelpFormatter, _enable_x64, check_output_path
 
 _RULE_CHOICES = ("newton", "poisson", "stronge", "ivanov", "all")
 
@@ -24,8 +24,15 @@ def add_parser(subparsers) -> None:
             "DATA is a built-in data set (kharaz2001, vinogradov1981, lavendel1966) or a CSV file "
             "in the layout angle_deg,speed_m_s,quantity,value; default kharaz2001."
         ),
+        formatter_class=HelpFormatter,
     )
-    p.add_argument("data", nargs="?", default="kharaz2001", metavar="DATA")
+    p.add_argument(
+        "data",
+        nargs="?",
+        default="kharaz2001",
+        metavar="DATA",
+        help="a built-in data set or a CSV file",
+    )
     p.add_argument(
         "--rule", choices=_RULE_CHOICES, default="all", help="the rule to fit (default: all four)"
     )
@@ -39,8 +46,21 @@ def add_parser(subparsers) -> None:
     p.add_argument(
         "--coef", type=float, help="the rule's coefficient: held value, or the start when fitted"
     )
-    p.add_argument("--min-angle", dest="min_angle", type=float, metavar="DEG")
-    p.add_argument("--max-angle", dest="max_angle", type=float, metavar="DEG")
+    p.add_argument(
+        "--min-angle",
+        dest="min_angle",
+        type=float,
+        metavar="DEG",
+        help="fit only the points at this angle of attack (from the normal) or above, degrees "
+        "(default: all; e.g. 35 drops the compliant low angles of kharaz2001)",
+    )
+    p.add_argument(
+        "--max-angle",
+        dest="max_angle",
+        type=float,
+        metavar="DEG",
+        help="fit only the points at this angle of attack or below, degrees (default: all)",
+    )
     p.add_argument("--radius", type=float, metavar="M", help="sphere radius (default: the data's)")
     p.add_argument(
         "--density", type=float, metavar="KG_M3", help="sphere density (default: the data's)"
@@ -51,7 +71,11 @@ def add_parser(subparsers) -> None:
         help="treat the sphere as a particle without rotation (as Ivanov 1991 does)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--plot", metavar="FILE.png", help="write a figure of data and fitted curves")
+    p.add_argument(
+        "--plot",
+        metavar="FILE.png",
+        help="write a figure of data and fitted curves (.png, .pdf or .svg)",
+    )
     p.set_defaults(func=run)
 
 
@@ -73,6 +97,8 @@ def _check_finite(name, value, positive=False):
 
 
 def run(args) -> int:
+    if args.plot:  # before the fit: a bad path fails now, not after it
+        check_output_path("--plot", args.plot, PLOT_FORMATS, plot=True)
     _enable_x64()
     from ._data import resolve_dataset
     from ._fit import Comparison, compare_rules, fit

@@ -5,11 +5,12 @@ requested before JAX starts its backend).
 """
 
 import argparse
+import importlib.util
 import os
 import re
 import sys
 
-from ._cli import CLIError, _enable_x64
+from ._cli import PLOT_FORMATS, CLIError, HelpFormatter, _enable_x64, check_output_path
 
 _EXAMPLE = "e.g. 0:89:0.5, 30 or 10,20,45"
 
@@ -22,7 +23,14 @@ The output columns are the inputs (angle_deg, speed_m_s, mu, coef, ...), rule, t
 (normal_cor, tangential_cor, loss_coefficient, rebound_spin_rad_s, rebound_angle_deg for the sphere),
 every solution field, regime, energy_gain and status. The sweep runs in chunks sized from
 --memory-budget and streams them to --out, so its size is not bounded by memory.
+
+The status counts are always printed. A row whose status is neither successful nor no_impact (a
+separating contact) has failed: the table keeps it, and the command exits with status 1 unless
+--allow-failed is given.
 """
+
+#: Row statuses that are not failures: a solved collision, and a separating contact (no impact).
+_OK_STATUSES = ("successful", "no_impact")
 
 
 def add_parser(subparsers) -> None:
@@ -30,8 +38,11 @@ def add_parser(subparsers) -> None:
         "sweep",
         help="evaluate a scene over a grid of inputs (CSV or Parquet)",
         description=_DESCRIPTION,
+        formatter_class=HelpFormatter,
     )
-    p.add_argument("--scene", choices=["sphere", "rod"], default="sphere", help="default: sphere")
+    p.add_argument(
+        "--scene", choices=["sphere", "rod"], default="sphere", help="the scene (default: sphere)"
+    )
     p.add_argument(
         "--angles",
         required=True,
@@ -90,7 +101,19 @@ def add_parser(subparsers) -> None:
         help="memory for the chunks, bytes or with a suffix K, M, G (default 2G)",
     )
     p.add_argument("--chunk-size", type=int, default=None, help="rows per chunk (overrides budget)")
-    p.add_argument("--dtype", choices=["float64", "float32"], default="float64")
+    p.add_argument(
+        "--dtype", choices=["float64", "float32"], default="float64", help="floating dtype"
+    )
+    p.add_argument(
+        "--allow-failed",
+        action="store_true",
+        help="exit 0 even when rows failed (their status is in the table)",
+    )
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="run a sweep even when its estimated output exceeds the free disk or memory",
+    )
     p.add_argument(
         "--progress",
         action=argparse.BooleanOptionalAction,
@@ -147,15 +170,20 @@ def _request_devices(n: int) -> None:
         )
 
 
+def _check_outputs(args) -> None:
+    """Every output path, format and the plotting library, before any work."""
+    check_output_path("--out", args.out, (".csv", ".parquet"))
+    if args.out.lower().endswith(".parquet") and importlib.util.find_spec("pyarrow") is None:
+        raise CLIError("--out: writing Parquet needs pyarrow: pip install 'jaximpact[tables]'")
+    for flag, path in (("--plot", args.plot), ("--regime-plot", args.regime_plot)):
+        if path is not None:
+            check_output_path(flag, path, PLOT_FORMATS, plot=True)
+
+
 def run(args) -> int:
+    _check_outputs(args)
     if args.devices is not None:
         _request_devices(args.devices)
-    out_lower = args.out.lower()
-    if not (out_lower.endswith(".csv") or out_lower.endswith(".parquet")):
-        raise CLIError(f"--out: {args.out!r} must end in .csv or .parquet")
-    for flag, path in (("--plot", args.plot), ("--regime-plot", args.regime_plot)):
-        if path is not None and not path.lower().endswith((".png", ".pdf", ".svg")):
-            raise CLIError(f"{flag}: {path!r} must end in .png, .pdf or .svg")
     budget = parse_bytes(args.memory_budget)
     grid = {"angle_deg": _values(args.angles, "--angles")}
     if args.scene == "sphere":
@@ -193,9 +221,8 @@ def run(args) -> int:
 
     from ._sweep import sweep
 
-    keep = None
-    if args.plot or args.regime_plot:
-        keep = "observables"
+    # The status column stays in memory (one byte a row) for the counts and the exit status.
+    keep = "observables" if args.plot or args.regime_plot else ["status"]
     try:
         result = sweep(
             args.scene,
@@ -209,22 +236,33 @@ def run(args) -> int:
             devices=args.devices,
             progress=args.progress,
             dtype=np.dtype(args.dtype),
+            force=args.force,
             **params,
         )
     except ImportError as e:
         raise CLIError(str(e)) from None
     info = result.info
-    counts = ", ".join(f"{k} {v}" for k, v in result.status_counts().items())
+    status = result.status_counts()
+    counts = ", ".join(f"{k} {v}" for k, v in status.items())
     print(
         f"wrote {info['rows']} rows to {args.out} in {info['total_s']:.2f} s "
         f"({info['rows_per_s']:.3g} rows/s after {info['compile_s']:.1f} s compiling; "
         f"{info['n_chunks']} chunk(s) of {info['chunk_size']} on {info['n_devices']} device(s))"
-        + (f"; status: {counts}" if counts else "")
+        f"; status: {counts or 'none'}"
     )
     if args.plot:
         _plot_observables(result, grid, args.plot)
     if args.regime_plot:
         _plot_regimes(result, grid, args.regime_plot)
+    failed = {k: v for k, v in status.items() if k not in _OK_STATUSES}
+    if failed and not args.allow_failed:
+        which = ", ".join(f"{k} {v}" for k, v in failed.items())
+        print(
+            f"jaximpact sweep: error: {sum(failed.values())} of {info['rows']} rows failed "
+            f"({which}); see the status column of {args.out}; --allow-failed exits 0",
+            file=sys.stderr,
+        )
+        return 1
     return 0
 
 

@@ -128,7 +128,7 @@ def test_solve_from_json_file(tmp_path, capsys):
                 "--coef",
                 "1.8",
             ],
-            "must lie in",
+            "coefficient is out of range",
         ),
         (["solve", "--file", "/nonexistent.json"], "no such file"),
         (["solve", "--C", "4,-3;-3,4"], "required"),
