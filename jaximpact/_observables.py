@@ -23,12 +23,33 @@ The measured quantities, as in `shared/data/README.md`:
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
 from ._closed_form import safe_div, safe_norm
-from ._restitution import AbstractRule, RuleSpec
-from ._solution import Solution
+from ._restitution import AbstractRule, RuleSpec, _is_concrete, check_numeric
+from ._solution import Solution, Status
 from ._solve import solve
+
+_DOMAIN_MESSAGE = (
+    "jaximpact.sphere_rebound: the approach angle angle_deg must lie in [0, 90] degrees from the "
+    "normal and the speed speed_m_s be >= 0 (pass throw=False to get the status invalid_input per "
+    "row)"
+)
+
+
+def _domain_message(angle_deg, speed) -> str:
+    a, v = np.atleast_1d(np.asarray(angle_deg)), np.atleast_1d(np.asarray(speed))
+    a, v = np.broadcast_arrays(a, v)
+    bad = np.isfinite(a) & np.isfinite(v) & ~((a >= 0) & (a <= 90) & (v >= 0))
+    i = int(np.argmax(bad))
+    return (
+        f"jaximpact.sphere_rebound: angle_deg = {float(a[i]):g}, speed_m_s = {float(v[i]):g} is "
+        "outside the domain: the approach angle must lie in [0, 90] degrees from the normal (90: "
+        "grazing, no impact) and the speed be >= 0 (0: no impact); pass throw=False to get the "
+        "status invalid_input per row"
+    )
+
 
 OBSERVABLES: tuple[str, ...] = (
     "normal_cor",
@@ -94,11 +115,39 @@ def sphere_rebound(
     - `particle`: treat the sphere as a particle (no rotation, `C = 1/m`): the paper's section 5.
     - `solve_options`: passed to [`jaximpact.solve`][] (e.g. `throw=False` in batches).
 
-    **Returns:** a [`jaximpact.SphereRebound`][].
+    **Returns:** a [`jaximpact.SphereRebound`][]. A row without an impact (status `no_impact`: an
+    angle of 90 degrees, a speed of 0, or a spin that makes the contact separate) has NaN
+    observables (nothing is measured), its `velocity` and `spin` unchanged. An angle outside
+    `[0, 90]` or a negative speed is a `ValueError` (`throw=True`) or the status `invalid_input`
+    with NaN values (`throw=False`): the same inputs the data files reject
+    ([`jaximpact.load_csv`][]).
     """
+    where = "jaximpact.sphere_rebound"
+    for name, x in (
+        ("angle_deg", angle_deg),
+        ("speed_m_s", speed_m_s),
+        ("radius", radius),
+        ("mass", mass),
+        ("inertia", inertia),
+        ("spin", spin),
+    ):
+        if x is not None:
+            check_numeric(x, f"{where}: {name}")
+    throw = solve_options.get("throw", True)
     planar = spin is None or jnp.ndim(spin) == 0
-    a = jnp.deg2rad(jnp.asarray(angle_deg))
+    angle_deg = jnp.asarray(angle_deg)
     speed = jnp.asarray(speed_m_s)
+    # The domain (as the data files'): an approach angle in [0, 90] degrees from the normal and a
+    # speed >= 0; 90 degrees (grazing) and speed 0 are no impact. Outside it a row is an error.
+    finite = jnp.isfinite(angle_deg) & jnp.isfinite(speed)
+    outside = finite & ~((angle_deg >= 0) & (angle_deg <= 90) & (speed >= 0))
+    if throw:
+        if _is_concrete(outside):
+            if bool(np.any(np.asarray(outside))):
+                raise ValueError(_domain_message(angle_deg, speed))
+        else:
+            angle_deg = eqx.error_if(angle_deg, outside, _DOMAIN_MESSAGE)
+    a = jnp.deg2rad(angle_deg)
     dtype = jnp.result_type(a, speed, jnp.asarray(mass), jnp.asarray(radius))
     if not jnp.issubdtype(dtype, jnp.floating):
         dtype = jnp.result_type(float)
@@ -115,7 +164,11 @@ def sphere_rebound(
         w = jnp.asarray(spin, dtype)
     if particle:
         w = jnp.zeros(3, dtype)
-    v = jnp.stack([speed * jnp.sin(a), jnp.zeros((), dtype), -speed * jnp.cos(a)])
+    grazing = angle_deg == 90  # cos(pi / 2) is 6e-17 in floating point: exactly no impact
+    v_n = jnp.where(grazing, 0.0, -speed * jnp.cos(a))
+    v = jnp.stack([speed * jnp.sin(a), jnp.zeros((), dtype), v_n])
+    if not throw:
+        v = jnp.where(outside, jnp.nan, v)  # solved as invalid (NaN), reported as invalid_input
     # contact-point velocity, w x r with r = (0, 0, -R)
     V = v + jnp.stack([-R * w[1], R * w[0], jnp.zeros((), dtype)])
     k_t = 1.0 / m if particle else 1.0 / m + R * R / J
@@ -143,12 +196,25 @@ def sphere_rebound(
     loss = -sol.energy_change / T_minus
     spin_out = safe_norm(w_plus)
     angle_out = jnp.rad2deg(jnp.arctan2(safe_norm(v_plus[:2]), v_plus[2]))
+    if not throw:
+        code = jnp.where(
+            outside,
+            Status.invalid_input._value,  # pyright: ignore
+            sol.status_code,
+        ).astype(sol.status_code.dtype)
+        sol = eqx.tree_at(lambda s: s.status._value, sol, code)  # pyright: ignore
+    # A row without an impact (or an invalid one) has nothing an experiment would measure.
+    unmeasured = (sol.status_code == Status.no_impact._value) | outside  # pyright: ignore
+
+    def measured(x):
+        return jnp.where(unmeasured, jnp.nan, x)
+
     return SphereRebound(
-        normal_cor=normal_cor,
-        tangential_cor=along,
-        loss_coefficient=loss,
-        rebound_spin_rad_s=spin_out,
-        rebound_angle_deg=angle_out,
+        normal_cor=measured(normal_cor),
+        tangential_cor=measured(along),
+        loss_coefficient=measured(loss),
+        rebound_spin_rad_s=measured(spin_out),
+        rebound_angle_deg=measured(angle_out),
         velocity=v_plus,
         spin=w_plus,
         solution=sol,

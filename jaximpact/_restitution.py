@@ -35,6 +35,12 @@ class AbstractRule(eqx.Module):
 
     Concrete rules: [`jaximpact.Newton`][], [`jaximpact.Poisson`][], [`jaximpact.Stronge`][],
     [`jaximpact.Ivanov`][]. Each has one field, `coefficient`, an array leaf.
+
+    A rule is built from any real number: the coefficient's range (`bounds`) is checked by
+    [`jaximpact.solve`][], which raises on a value outside it (`throw=True`) or reports the status
+    `coefficient_out_of_range` for that row (`throw=False`), so that a batch of rules may hold bad
+    rows without stopping the others. A non-numeric coefficient (a string, `None`) is a `TypeError`
+    at construction.
     """
 
     coefficient: eqx.AbstractVar[Float[Array, "..."]]
@@ -52,27 +58,51 @@ class AbstractRule(eqx.Module):
         # every concrete rule is built from its coefficient alone (`RULES[name](coefficient)`)
         def __init__(self, coefficient: ArrayLike, /) -> None: ...
 
-    def __check_init__(self):
-        c = self.coefficient
-        if _is_concrete(c):
-            arr = np.asarray(c)
-            lo, hi = self.bounds
-            if not np.all(np.isfinite(arr)):
-                raise ValueError(
-                    f"{type(self).__name__}: the coefficient {self.symbol} must be finite, got {arr}."
-                )
-            if np.any(arr < lo) or np.any(arr > hi):
-                raise ValueError(
-                    f"{type(self).__name__}: the coefficient {self.symbol} must lie in [{lo}, {hi}] "
-                    f"(eq {self.equation}), got {arr}. Pass a value in that range."
-                )
-
     @abc.abstractmethod
     def describe(self) -> str:
         """A one-line human description of the rule."""
 
 
-def _as_coefficient(x: ArrayLike) -> Scalar:
+def check_numeric(x, name: str, expected: str = "a number") -> None:
+    """Raise a clear error when `x` is not real numbers (a string, `None`, a ragged nested list,
+    complex or boolean values). Arrays and tracers of a numeric dtype pass without a copy.
+
+    `name` names the argument in the message (e.g. `"jaximpact.solve: mu"`), `expected` says what
+    it should be (e.g. `"a (2, 2) or (3, 3) array"`)."""
+    dtype = getattr(x, "dtype", None)
+    if dtype is not None and hasattr(x, "shape"):  # an array or a tracer
+        kind = np.dtype(dtype).kind
+        if kind in "iuf":
+            return
+        raise TypeError(f"{name} must be {expected} of real numbers, got an array of dtype {dtype}")
+    if isinstance(x, (str, bytes)):
+        raise TypeError(
+            f"{name} must be {expected}, got the string {x!r}; convert it first, e.g. float({x!r})"
+        )
+    if x is None:
+        raise TypeError(f"{name} must be {expected}, got None")
+    try:
+        arr = np.asarray(x)
+    except (ValueError, TypeError):
+        lengths = None
+        if isinstance(x, (list, tuple)):
+            lengths = [len(r) if isinstance(r, (list, tuple)) else "a scalar" for r in x]
+        raise ValueError(
+            f"{name} must be {expected}: got a ragged nested sequence"
+            + (f" (rows of lengths {', '.join(str(n) for n in lengths)})" if lengths else "")
+            + "; every row must have the same number of entries"
+        ) from None
+    if arr.dtype == object:
+        raise TypeError(f"{name} must be {expected}, got {type(x).__name__} {x!r}")
+    if arr.dtype.kind not in "iuf":
+        what = {"b": "boolean", "c": "complex", "U": "string", "S": "bytes"}.get(
+            arr.dtype.kind, str(arr.dtype)
+        )
+        raise TypeError(f"{name} must be {expected} of real numbers, got {what} values")
+
+
+def _as_coefficient(x: ArrayLike, rule: str = "the rule", symbol: str = "coefficient") -> Scalar:
+    check_numeric(x, f"{rule}: the coefficient {symbol}")
     x = jnp.asarray(x)
     if not jnp.issubdtype(x.dtype, jnp.floating):
         x = x.astype(jnp.result_type(float))
@@ -96,7 +126,7 @@ class Newton(AbstractRule):
     symbol: ClassVar[str] = "e"
 
     def __init__(self, e: ArrayLike):
-        self.coefficient = _as_coefficient(e)
+        self.coefficient = _as_coefficient(e, "Newton", "e")
 
     @property
     def e(self):
@@ -122,7 +152,7 @@ class Poisson(AbstractRule):
     symbol: ClassVar[str] = "kappa"
 
     def __init__(self, kappa: ArrayLike):
-        self.coefficient = _as_coefficient(kappa)
+        self.coefficient = _as_coefficient(kappa, "Poisson", "kappa")
 
     @property
     def kappa(self):
@@ -150,7 +180,7 @@ class Stronge(AbstractRule):
     symbol: ClassVar[str] = "eta*"
 
     def __init__(self, eta: ArrayLike):
-        self.coefficient = _as_coefficient(eta)
+        self.coefficient = _as_coefficient(eta, "Stronge", "eta*")
 
     @property
     def eta(self):
@@ -181,7 +211,7 @@ class Ivanov(AbstractRule):
     symbol: ClassVar[str] = "eta"
 
     def __init__(self, eta: ArrayLike):
-        self.coefficient = _as_coefficient(eta)
+        self.coefficient = _as_coefficient(eta, "Ivanov", "eta")
 
     @property
     def eta(self):

@@ -28,6 +28,19 @@ class Status(eqx.Enumeration):
         "the slip-phase integration reached max_steps: raise max_steps or loosen rtol/atol"
     )
     solver_failed = "the slip-phase integration failed (diffrax reported an error)"
+    still_approaching = (
+        "the rule ended the collision with the bodies still approaching (V_n+ < 0), a physically "
+        "impossible outcome: Ivanov's eta < 0 can end it before the end of compression (always, "
+        "without friction); the values are the rule's formula, kept for inspection"
+    )
+    overflow = (
+        "the result is not finite although the inputs are (overflow of the dtype): rescale the "
+        "inputs, e.g. to units in which velocities and C are of order 1"
+    )
+    invalid_input = (
+        "an input of the scene is outside its domain: a sphere's approach angle must lie in "
+        "[0, 90] degrees from the normal and its speed be >= 0 (90 degrees or speed 0: no impact)"
+    )
 
 
 STATUS_NAMES: tuple[str, ...] = (
@@ -40,6 +53,9 @@ STATUS_NAMES: tuple[str, ...] = (
     "coefficient_out_of_range",
     "max_steps_reached",
     "solver_failed",
+    "still_approaching",
+    "overflow",
+    "invalid_input",
 )
 
 

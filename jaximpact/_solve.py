@@ -18,7 +18,14 @@ from ._closed_form import (
     safe_sqrt,
     turn_rate,
 )
-from ._restitution import RULE_KINDS, AbstractRule, RuleSpec, _is_concrete, rule_spec
+from ._restitution import (
+    RULE_KINDS,
+    AbstractRule,
+    RuleSpec,
+    _is_concrete,
+    check_numeric,
+    rule_spec,
+)
 from ._slip_ode import OdeOptions, ode_path
 from ._solution import Coefficients, Solution, Status
 
@@ -141,34 +148,68 @@ def _invalid_codes(C, v, mu, k, lo, hi):
     return code
 
 
+_RETRY = " (or pass throw=False to get this as a per-row status)"
+
 _MESSAGES = {
     int(Status.nonfinite_input._value): (  # pyright: ignore
         "jaximpact.solve: an input is NaN or infinite (C, v_minus, mu or the rule's coefficient); "
-        "pass finite values"
+        "pass finite values" + _RETRY
     ),
     int(Status.c_not_symmetric._value): (  # pyright: ignore
         "jaximpact.solve: argument C is not symmetric; pass the symmetric inverse effective mass "
-        "(eq 2.3), e.g. 0.5 * (C + C.T)"
+        "(eq 2.3), e.g. 0.5 * (C + C.T)" + _RETRY
     ),
     int(Status.c_not_positive_definite._value): (  # pyright: ignore
         "jaximpact.solve: argument C is not positive definite; the inverse effective mass (eq 2.3) "
-        "of real bodies is SPD: check masses and inertia"
+        "of real bodies is SPD: check masses and inertia" + _RETRY
     ),
     int(Status.negative_mu._value): (  # pyright: ignore
-        "jaximpact.solve: argument mu is negative; the friction coefficient must be >= 0"
+        "jaximpact.solve: argument mu is negative; the friction coefficient must be >= 0" + _RETRY
     ),
     int(Status.coefficient_out_of_range._value): (  # pyright: ignore
-        "jaximpact.solve: the rule's coefficient is out of range; e, kappa and eta* lie in [0, 1] "
-        "and Ivanov's eta in [-1, 1]"
+        "jaximpact.solve: the rule's coefficient is out of range: Newton's e, Poisson's kappa and "
+        "Stronge's eta* must lie in [0, 1], Ivanov's eta in [-1, 1]; pass a value in that range"
+        + _RETRY
     ),
 }
 
+_FAILURE_MESSAGES = (
+    "jaximpact.solve: the slip-phase integration reached max_steps; raise max_steps or loosen "
+    "rtol/atol" + _RETRY,
+    "jaximpact.solve: the slip-phase integration failed (diffrax reported an error)" + _RETRY,
+    "jaximpact.solve: the result overflowed (a value is infinite or NaN although every input is "
+    "finite); rescale the inputs, e.g. to units in which velocities and C are of order 1" + _RETRY,
+)
 
-def _raise_eagerly(C, v, mu, k, lo, hi):
+
+def _rule_description(rule) -> tuple[str, str, str, tuple[float, float]] | None:
+    """(class name, coefficient symbol, equation, bounds) of a rule, or None for a traced kind."""
+    from ._restitution import RULES
+
+    if isinstance(rule, AbstractRule):
+        cls = type(rule)
+    else:
+        if not _is_concrete(rule.kind):
+            return None
+        names = {v: k for k, v in RULE_KINDS.items()}
+        cls = RULES[names.get(int(np.asarray(rule.kind)), "newton")]
+    return cls.__name__, cls.symbol, cls.equation, cls.bounds
+
+
+def _raise_eagerly(C, v, mu, k, lo, hi, rule=None):
     """Concrete inputs: raise a clear ValueError before any work."""
     code = int(np.asarray(_invalid_codes(C, v, mu, k, lo, hi)))
-    if code:
-        raise ValueError(_MESSAGES[code])
+    if not code:
+        return
+    if code == int(Status.coefficient_out_of_range._value) and rule is not None:  # pyright: ignore
+        desc = _rule_description(rule)
+        if desc is not None:
+            name, symbol, equation, (b0, b1) = desc
+            raise ValueError(
+                f"jaximpact.solve: {name}'s coefficient {symbol} = {float(np.asarray(k)):g} must lie "
+                f"in [{b0:g}, {b1:g}] (eq {equation}); pass a value in that range" + _RETRY
+            )
+    raise ValueError(_MESSAGES[code])
 
 
 def solve(
@@ -224,15 +265,34 @@ def solve(
         checking the closed forms and timing them against the integrator).
     - `adjoint`: the diffrax adjoint (default `RecursiveCheckpointAdjoint`, reverse mode); pass
         `diffrax.ForwardMode()` to use `jax.jvp`/`jax.jacfwd` through an integrated path.
-    - `throw`: raise on bad input or solver failure (eagerly with a `ValueError` when the inputs are
-        concrete, through `equinox.error_if` under `jit`); with `throw=False` the failure is reported in
-        `status`, per row under `jax.vmap`, and the other rows are untouched.
+    - `throw`: raise on bad input, solver failure or overflow (eagerly with a `ValueError` when the
+        inputs are concrete, through `equinox.error_if` under `jit`); with `throw=False` the failure
+        is reported in `status`, per row under `jax.vmap`, and the other rows are untouched.
+        A non-numeric argument (a string, `None` for `C`, a ragged nested list) is a `TypeError` or
+        `ValueError` naming the argument, whatever `throw` says.
+
+    **Errors under `jax.jit`.** Inside a jitted function the check runs on the device and the error
+    surfaces as JAX's `JaxRuntimeError`, whose text holds the library's message (it names the
+    argument and the fix) after the callback's traceback. Wrapping the function in
+    `equinox.filter_jit` instead of `jax.jit` gives a short `EquinoxRuntimeError` with the message
+    and the call site; the environment variable `EQX_ON_ERROR` changes what happens
+    (`EQX_ON_ERROR=nan` returns NaN instead of raising, `EQX_ON_ERROR=breakpoint` opens a debugger);
+    `throw=False` returns the problem as the row's `status`.
 
     **Returns:**
 
     A [`jaximpact.Solution`][]. A separating or resting contact (`V_n- >= 0`) is no impact: zero
-    impulse, `V+ = V-`, status `no_impact`, coefficients NaN.
+    impulse, `V+ = V-`, status `no_impact`, coefficients NaN. Two outcomes of valid inputs are not
+    a success: `overflow` (a result is not finite; raised with `throw=True`) and
+    `still_approaching` (the rule's end leaves `V_n+ < 0`: Ivanov's `eta < 0` can; the values are
+    the formula's, kept; never raised, since the inputs are valid: check `Solution.ok`).
     """
+    check_numeric(C, "jaximpact.solve: C", "a (3, 3) or (2, 2) array")
+    check_numeric(v_minus, "jaximpact.solve: v_minus", "a vector of 3 (or 2) numbers")
+    if mu is not None:
+        check_numeric(mu, "jaximpact.solve: mu", "a number (or None for no friction)")
+    if isinstance(rule, RuleSpec):
+        check_numeric(rule.k, "jaximpact.solve: the rule's coefficient", "a number")
     C = jnp.asarray(C)
     v = jnp.asarray(v_minus)
     frictionless = mu is None or (isinstance(mu, (int, float)) and float(mu) == 0.0)
@@ -284,7 +344,7 @@ def solve(
 
     concrete = all(_is_concrete(x) for x in (C, v, k) + (() if muv is None else (muv,)))
     if throw and concrete:
-        _raise_eagerly(C, v, muv, k, lo, hi)
+        _raise_eagerly(C, v, muv, k, lo, hi, rule)
     # Which slip-phase solvers to build (static): with concrete data only the one needed.
     if opts_stiff is None or C.shape[0] == 2 and path != "ode":
         stiff_mode = "explicit"
@@ -293,7 +353,22 @@ def solve(
         stiff_mode = "stiff" if eig[-1] > STIFF_CONDITION * abs(eig[0]) else "explicit"
     else:
         stiff_mode = "both"
-    return _solve_impl(C, v, muv, spec, lo, hi, opts, opts_stiff, path, throw, stiff_mode)
+    if not (throw and concrete):
+        return _solve_impl(C, v, muv, spec, lo, hi, opts, opts_stiff, path, throw, stiff_mode)
+    # Concrete inputs, already validated: the failures that only the solve finds (max_steps,
+    # diffrax, overflow) are raised here, as Python errors whose first line is the message (the
+    # same compiled program as throw=False).
+    sol = _solve_impl(C, v, muv, spec, lo, hi, opts, opts_stiff, path, False, stiff_mode)
+    code = int(np.asarray(sol.status_code))
+    failures = {
+        int(Status.max_steps_reached._value): (RuntimeError, 0),  # pyright: ignore
+        int(Status.solver_failed._value): (RuntimeError, 1),  # pyright: ignore
+        int(Status.overflow._value): (ValueError, 2),  # pyright: ignore
+    }
+    if code in failures:
+        err, i = failures[code]
+        raise err(_FAILURE_MESSAGES[i])
+    return sol
 
 
 @eqx.filter_jit
@@ -327,6 +402,15 @@ def _solve_impl(C, v, muv, spec, lo, hi, opts, opts_stiff, path, throw, stiff_mo
     )
     sol = _assemble(Cw, vw, muw, path_, steps, used_ode)
 
+    # Outcomes that are not a success although the inputs are valid: a result that overflowed the
+    # dtype, and bodies still approaching after the impact (a rule's formula can end the collision
+    # in compression: Ivanov's eta < 0). Rounding (closed form) and the integration's accuracy
+    # (rtol) are allowed for before V_n+ counts as approaching.
+    solved = ~bad
+    overflow = solved & ~_finite_result(sol)
+    eps = jnp.finfo(dtype).eps
+    slack = jnp.maximum(64 * eps, 100 * opts.rtol) * safe_norm(v)
+    approaching = solved & ~overflow & (sol.v_plus[-1] < -slack)
     status = jnp.where(
         invalid,
         code,
@@ -336,20 +420,24 @@ def _solve_impl(C, v, muv, spec, lo, hi, opts, opts_stiff, path, throw, stiff_mo
             jnp.where(
                 failed == 1,
                 Status.max_steps_reached._value,  # pyright: ignore
-                jnp.where(failed == 2, Status.solver_failed._value, 0),  # pyright: ignore
+                jnp.where(
+                    failed == 2,
+                    Status.solver_failed._value,  # pyright: ignore
+                    jnp.where(
+                        overflow,
+                        Status.overflow._value,  # pyright: ignore
+                        jnp.where(approaching, Status.still_approaching._value, 0),  # pyright: ignore
+                    ),
+                ),
             ),
         ),
     )
     if throw:
         status = eqx.branched_error_if(
             status,
-            failed > 0,
-            jnp.clip(failed - 1, 0, 1),
-            [
-                "jaximpact.solve: the slip-phase integration reached max_steps; raise max_steps or "
-                "loosen rtol/atol",
-                "jaximpact.solve: the slip-phase integration failed",
-            ],
+            (failed > 0) | overflow,
+            jnp.where(failed > 0, jnp.clip(failed - 1, 0, 1), 2),
+            list(_FAILURE_MESSAGES),
         )
     sol = _mask(sol, C.astype(dtype), v, invalid, no_impact)
     status = jnp.asarray(status, jnp.asarray(Status.successful._value).dtype)  # pyright: ignore
@@ -357,6 +445,15 @@ def _solve_impl(C, v, muv, spec, lo, hi, opts, opts_stiff, path, throw, stiff_mo
 
 
 STIFF_CONDITION = 1e5
+
+
+def _finite_result(sol: Solution):
+    """Whether every value of a solved row that must be finite is (p_stick and the coefficients may
+    be NaN by definition)."""
+    ok = jnp.all(jnp.isfinite(sol.impulse)) & jnp.all(jnp.isfinite(sol.v_plus))
+    for x in (sol.energy_change, sol.energy_change_integral, sol.normal_work, sol.p_end):
+        ok = ok & jnp.isfinite(x)
+    return ok
 
 
 def _solve_path(C, v, mu, rule, opts, choice, opts_stiff, stiff_mode):

@@ -73,7 +73,15 @@ def test_hard_case_is_stable(name, dtype):
         C = C_ILL32
     sols, grads = _run(C, v, mu, dtype)
     names = [ji.status_name(c) for c in np.asarray(sols.status_code)]
-    assert names == ["successful"] * 5, names
+    # Ivanov's eta = -0.5 ends before the energy minimum: where that is still in compression the
+    # bodies are approaching (V_n+ < 0), flagged as still_approaching with the values kept.
+    # (Within the solve's accuracy of |V-| a tiny V_n+ < 0 is not flagged: grazing cases.)
+    assert names[:4] == ["successful"] * 4, names
+    vn_plus, scale = float(sols.v_plus[4, -1]), float(np.linalg.norm(v))
+    if names[4] == "still_approaching":
+        assert vn_plus < 0
+    else:
+        assert names[4] == "successful" and vn_plus > -1e-3 * scale, (names, vn_plus)
     for field in ("impulse", "v_plus", "energy_change", "p_end", "p_compression", "p_min_energy"):
         assert np.all(np.isfinite(np.asarray(getattr(sols, field)))), field
     for g in grads:

@@ -64,8 +64,13 @@ def test_bad_input_raises_naming_the_argument(kwargs, match):
     [(ji.Newton, 1.2), (ji.Poisson, -0.1), (ji.Stronge, 1.5), (ji.Ivanov, -1.5), (ji.Ivanov, 1.01)],
 )
 def test_coefficient_out_of_range_raises(cls, value):
-    with pytest.raises(ValueError, match="must lie in"):
-        cls(value)
+    # the rule is built (so that throw=False can report the row); solve raises, naming the range
+    rule = cls(value)
+    lo, hi = cls.bounds
+    with pytest.raises(ValueError, match=rf"{cls.__name__}'s coefficient .* must lie in \[{lo:g}"):
+        ji.solve(ROD_C, ROD_V, mu=0.5, rule=rule)
+    sol = ji.solve(ROD_C, ROD_V, mu=0.5, rule=rule, throw=False)
+    assert ji.status_name(sol.status_code) == "coefficient_out_of_range"
 
 
 def test_coefficient_out_of_range_traced_is_reported():
