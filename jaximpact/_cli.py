@@ -101,6 +101,7 @@ def _enable_compilation_cache() -> None:
 
 
 def version() -> str:
+    """The installed distribution's version; the package's own where it is not installed."""
     try:
         from importlib.metadata import PackageNotFoundError, version as _metadata_version
 

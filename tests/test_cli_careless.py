@@ -320,3 +320,26 @@ def test_the_command_caches_its_compiled_programs(tmp_path):
         f"jaximpact solve: error: {binary}: not a UTF-8 text file; --file takes a JSON object"
     )
     assert not other.exists()
+
+
+def test_readme_solve_example_is_the_real_output(capsys):
+    import shlex
+    from pathlib import Path
+
+    import numpy as np
+
+    text = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    block = text.split("$ jaximpact solve ", 1)[1].split("\n$ ", 1)[0]
+    command, shown = block.split("\n", 1)
+    assert main(["solve", *shlex.split(command)]) == 0
+    got, want = json.loads(capsys.readouterr().out), json.loads(shown)
+    assert got.keys() == want.keys() and got["coefficients"].keys() == want["coefficients"].keys()
+
+    def close(a, b):
+        if isinstance(a, dict):
+            return all(close(a[k], b[k]) for k in a)
+        if isinstance(a, (bool, str)) or a is None:
+            return a == b
+        return np.allclose(a, b, rtol=1e-12, atol=1e-14)
+
+    assert close(got, want)
