@@ -1035,6 +1035,83 @@ def _sec_sweep(R):
     return "\n".join(lines)
 
 
+def _sec_cli_cache(R):
+    cc = R.get("cli_cache")
+    if not cc:
+        return ""
+    lines = ["## The command line's compilation cache (`bench_cli_cache.py`)", ""]
+    if "error" in cc:
+        return "\n".join(lines) + _err(cc)
+    if "skipped" in cc:
+        return "\n".join(lines + [f"Skipped: {cc['skipped']}.", ""])
+    lines += [
+        f"Each command run as a user runs it (`{cc['entry_point']}`, a fresh process) with an empty "
+        "cache directory of its own: the first run compiles and fills JAX's persistent compilation "
+        "cache, the second loads the compiled programs from it, and a run with `--no-cache` is the "
+        "control. Wall time of the whole process, and its CPU time (user + system: less sensitive "
+        "to other processes on a shared machine).",
+        "",
+    ]
+    rows = []
+    for r in cc["commands"].values():
+        rows.append(
+            [
+                f"`{' '.join(r['argv']).replace('{tmp}/', '')}`",
+                f"{r['first_s']:.1f} ({r['first_cpu_s']:.1f})",
+                f"{r['second_s']:.1f} ({r['second_cpu_s']:.1f})",
+                f"{r['first_s'] / r['second_s']:.1f} x ({r['first_cpu_s'] / r['second_cpu_s']:.1f} x)",
+                f"{r['no_cache_s']:.1f} ({r['no_cache_cpu_s']:.1f})",
+                f"{r['cache_entries']}, {r['cache_bytes'] / 1e6:.1f} MB",
+            ]
+        )
+    lines += [
+        _table(
+            [
+                "command",
+                "first run, wall (CPU) s",
+                "second run",
+                "first / second",
+                "`--no-cache`",
+                "cache entries, size",
+            ],
+            rows,
+        ),
+        "",
+    ]
+    imp = cc.get("imports") or {}
+    host = cc.get("host") or {}
+    load = cc.get("loadavg_start"), cc.get("loadavg_end")
+    if imp:
+        lines += [
+            "Paid on every run, cached or not: `import jaximpact`, "
+            f"{imp['jaximpact']['wall_s']:.1f} s wall ({imp['jaximpact']['cpu_s']:.1f} s CPU), of "
+            f"which `import jax` {imp['jax']['wall_s']:.1f} s ({imp['jax']['cpu_s']:.1f} s), and "
+            "tracing and lowering every program (the cache is keyed by the lowered program: only "
+            "XLA's compilation is saved). Those are most of what a second `fit` still costs.",
+            "",
+        ]
+    if host or all(load):
+        busy = all(load) and max(load[0][0], load[1][0]) > (host.get("cores_available") or 2)
+        lines += [
+            "Measured"
+            + (f" {host['date']}, commit `{host['commit']}`" if host else "")
+            + (
+                f"; load average (1 min) {load[0][0]:.1f} / {load[1][0]:.1f} at start / end"
+                if all(load)
+                else ""
+            )
+            + (
+                ": more than the cores, other processes competed, which inflates the wall times "
+                "(the CPU times much less)"
+                if busy
+                else ""
+            )
+            + ".",
+            "",
+        ]
+    return "\n".join(lines)
+
+
 def _sec_targets(T):
     if not T:
         return ""
@@ -1422,6 +1499,7 @@ def write(out: Path):
         _sec_gradients(R),
         _sec_baselines(R),
         _sec_sweep(R),
+        _sec_cli_cache(R),
         _sec_gpu(out, figs_gpu),
         _sec_history(out),
     ]

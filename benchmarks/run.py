@@ -5,6 +5,7 @@
     python benchmarks/run.py --smoke --out /tmp/b   # seconds: the test suite's smoke test
     python benchmarks/run.py --report    # only regenerate README and figures from results/*.json
     python benchmarks/run.py --quick --only throughput,baselines
+    python benchmarks/bench_cli_cache.py # the command line's compilation cache (not in --quick)
 
 Results go to `results/<platform>/<bench>.json` (platform = cpu or gpu: JAX picks the device; CPU
 and GPU numbers are never combined in one ratio), figures to `figures/`, the README is generated from
@@ -28,7 +29,18 @@ if str(HERE) not in sys.path:
 import _common as common  # noqa: E402
 import report  # noqa: E402
 
-BENCHES = ("work_precision", "batch_tail", "throughput", "baselines", "gradients", "sweep")
+BENCHES = (
+    "work_precision",
+    "batch_tail",
+    "throughput",
+    "baselines",
+    "gradients",
+    "sweep",
+    "cli_cache",
+)
+# Left out of --quick (its 5-minute budget): about a minute of fresh `jaximpact` processes. Run it with
+# `--only cli_cache`, in a full run, or on its own: `python benchmarks/bench_cli_cache.py`.
+NOT_QUICK = ("cli_cache",)
 
 
 def main(argv=None) -> int:
@@ -52,7 +64,8 @@ def main(argv=None) -> int:
         info = common.machine_info()
         info["mode"] = mode.name
         plat = info["platform"]
-        names = [n for n in (args.only.split(",") if args.only else BENCHES) if n]
+        default = [n for n in BENCHES if not (mode.quick and n in NOT_QUICK)]
+        names = [n for n in (args.only.split(",") if args.only else default) if n]
         unknown = set(names) - set(BENCHES)
         if unknown:
             ap.error(f"unknown benchmark(s): {', '.join(sorted(unknown))}")
