@@ -53,7 +53,8 @@ def check_output_path(flag: str, path: str, formats: tuple[str, ...], *, plot: b
     if target.is_dir():
         raise CLIError(f"{flag}: {path!r} is a directory: give a file name")
     if not path.lower().endswith(formats):
-        names = ", ".join(formats[:-1]) + f" or {formats[-1]}" if len(formats) > 1 else formats[0]
+        *rest, last = formats
+        names = f"{', '.join(rest)} or {last}" if rest else last
         raise CLIError(f"{flag}: {path!r} has an unsupported format: give a name ending in {names}")
     if not parent.is_dir():
         raise CLIError(
@@ -85,7 +86,7 @@ def cache_dir() -> Path | None:
 def _enable_compilation_cache() -> None:
     import jax
 
-    if jax.config.jax_compilation_cache_dir:  # the user's own JAX_COMPILATION_CACHE_DIR wins
+    if getattr(jax.config, "jax_compilation_cache_dir", None):  # a JAX_COMPILATION_CACHE_DIR wins
         return
     path = cache_dir()
     if path is None:
@@ -102,9 +103,9 @@ def _enable_compilation_cache() -> None:
 
 def version() -> str:
     """The installed distribution's version; the package's own where it is not installed."""
-    try:
-        from importlib.metadata import PackageNotFoundError, version as _metadata_version
+    from importlib.metadata import PackageNotFoundError, version as _metadata_version
 
+    try:
         return _metadata_version("jaximpact")
     except PackageNotFoundError:
         from . import __version__

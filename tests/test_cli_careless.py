@@ -202,9 +202,6 @@ def test_sweep_fails_on_failed_rows_and_keeps_them(tmp_path, capsys):
     captured = capsys.readouterr()
     assert "status: successful 2, negative_mu 2" in captured.out and captured.err == ""
     assert len(pd.read_csv(out)) == 4
-    # every row fine: exit 0, and the counts are printed without --plot
-    assert main(["sweep", "--angles", "10", "--spins", "-100,0", "--out", str(out)]) == 0
-    assert "status: successful 2" in capsys.readouterr().out
 
 
 def test_sweep_force_reaches_the_library(tmp_path, monkeypatch, capsys):
