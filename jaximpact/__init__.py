@@ -25,6 +25,7 @@ from ._data import (
     QUANTITIES as QUANTITIES,
     DataError as DataError,
     Dataset as Dataset,
+    DataWarning as DataWarning,
     SphereSetup as SphereSetup,
     load_csv as load_csv,
     load_dataset as load_dataset,
@@ -33,6 +34,7 @@ from ._data import (
 from ._fit import (
     Comparison as Comparison,
     FitResult as FitResult,
+    FitWarning as FitWarning,
     compare_rules as compare_rules,
     default_coef_bounds as default_coef_bounds,
     default_optimizer as default_optimizer,

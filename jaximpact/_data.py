@@ -31,6 +31,7 @@ import dataclasses
 import math
 import os
 import re
+import warnings
 from collections.abc import Iterable
 from dataclasses import dataclass
 from fractions import Fraction
@@ -43,6 +44,7 @@ __all__ = [
     "DATASETS",
     "QUANTITIES",
     "DataError",
+    "DataWarning",
     "Dataset",
     "SphereSetup",
     "load_csv",
@@ -98,6 +100,82 @@ class DataError(ValueError):
 
     def __reduce__(self):
         return (type(self), (self.file, self.line, self.problem))
+
+
+class DataWarning(UserWarning):
+    """Data that are valid but implausible for their quantity: a coefficient of restitution above
+    1.5, a loss coefficient above 1, a rebound angle outside [-90, 90] degrees, a negative spin, or
+    values that look like percentages (a ratio of 80 rather than 0.8)."""
+
+
+#: Per quantity: the plausible range (outside it: a `DataWarning`) and the largest magnitude that
+#: is not absurd (beyond it: an error). Ratios are at most 100 even in percent.
+PLAUSIBLE: dict[str, tuple[float, float, float]] = {
+    "normal_cor": (0.0, 1.5, 1e3),
+    "tangential_cor": (-1.5, 1.5, 1e3),
+    "loss_coefficient": (-0.5, 1.0, 1e3),
+    "rebound_spin_rad_s": (0.0, math.inf, 1e7),
+    "rebound_angle_deg": (-90.0, 90.0, 360.0),
+}
+#: The largest approach speed accepted, m/s (far above any impact experiment: check the units).
+MAX_SPEED_M_S = 1e5
+_RATIOS = ("normal_cor", "tangential_cor", "loss_coefficient")
+
+
+def _absurd(quantity: str, value: float, speed: float) -> str | None:
+    """Why a row's numbers are absurd (an error), or None."""
+    limit = PLAUSIBLE[quantity][2]
+    if abs(value) > limit:
+        return (
+            f"value {value!r} is absurd for {quantity} (|value| > {limit:g}): check the column "
+            "and its units"
+        )
+    if speed > MAX_SPEED_M_S:
+        return (
+            f"speed_m_s {speed!r} is absurd (> {MAX_SPEED_M_S:g} m/s): check the column and its "
+            "units (m/s)"
+        )
+    return None
+
+
+def _implausible(quantity: np.ndarray, value: np.ndarray) -> list[tuple[str, np.ndarray, str]]:
+    """`(quantity, indices, problem)` for every quantity with implausible values."""
+    out = []
+    for q, (lo, hi, _) in PLAUSIBLE.items():
+        idx = np.nonzero(quantity == q)[0]
+        if not idx.size:
+            continue
+        v = value[idx]
+        bad = idx[(v < lo) | (v > hi)]
+        if not bad.size:
+            continue
+        vb = value[bad]
+        shown = f"{vb.min():g}" if vb.size == 1 else f"{vb.min():g} to {vb.max():g}"
+        problem = f"{q} {shown} is outside the plausible range [{lo:g}, {hi:g}]"
+        if q in _RATIOS and np.all((np.abs(v) > hi) & (np.abs(v) <= 100)):
+            problem += ": the values look like percentages (a ratio is expected: divide by 100)"
+        elif q == "rebound_angle_deg" and np.any(np.abs(vb) > 90):
+            problem += " (the angle of the rebound velocity from the normal, degrees)"
+        out.append((q, bad, problem))
+    return out
+
+
+def check_values(dataset: Dataset, *, warn: bool = True) -> None:
+    """Refuse absurd magnitudes (`ValueError` naming the point) and, with `warn`, warn
+    ([`DataWarning`][]) about values implausible for their quantity. [`load_csv`][] does the same
+    naming file and line; [`jaximpact.fit`][] calls this for data sets built in Python."""
+    for i, (q, v, sp) in enumerate(zip(dataset.quantity, dataset.value, dataset.speed_m_s)):
+        problem = _absurd(str(q), float(v), float(sp))
+        if problem is not None:
+            raise ValueError(
+                f"{dataset.name}, point {i} ({q} at {dataset.angle_deg[i]:g} deg): {problem}"
+            )
+    if warn:
+        for _, idx, problem in _implausible(dataset.quantity, dataset.value):
+            more = f" (and {idx.size - 1} more)" if idx.size > 1 else ""
+            warnings.warn(
+                f"{dataset.name}, point {idx[0]}{more}: {problem}", DataWarning, stacklevel=4
+            )
 
 
 def _sphere_mass(radius_m: float, density_kg_m3: float) -> float:
@@ -553,6 +631,7 @@ def _parse(
     speeds: list[float] = []
     quantities: list[str] = []
     values: list[float] = []
+    lines: list[int] = []
     known = set(QUANTITIES)
 
     # Split on "\n" only, so that line numbers match an editor's (str.splitlines also splits on
@@ -581,10 +660,24 @@ def _parse(
         angle_text, speed_text, quantity, value_text = fields
         angle = _field_number(angle_text, "angle_deg", file, number)
         if not 0.0 <= angle < 90.0:
-            raise DataError(file, number, f"angle_deg {angle_text} is outside [0, 90)")
+            raise DataError(
+                file,
+                number,
+                f"angle_deg {angle_text} is outside [0, 90)"
+                + (
+                    ": at 90 degrees (grazing) there is no impact and nothing to measure"
+                    if angle == 90.0
+                    else " (the angle of the approach velocity from the normal, degrees)"
+                ),
+            )
         speed = _field_number(speed_text, "speed_m_s", file, number)
         if not speed > 0.0:
-            raise DataError(file, number, f"speed_m_s must be > 0, got {speed_text}")
+            raise DataError(
+                file,
+                number,
+                f"speed_m_s must be > 0, got {speed_text}"
+                + (": at speed 0 there is no impact and nothing to measure" if speed == 0 else ""),
+            )
         if quantity not in known:
             raise DataError(
                 file,
@@ -592,6 +685,10 @@ def _parse(
                 f"unknown quantity {quantity!r} (expected one of {', '.join(QUANTITIES)})",
             )
         value = _field_number(value_text, "value", file, number)
+        problem = _absurd(quantity, value, speed)
+        if problem is not None:
+            raise DataError(file, number, problem)
+        lines.append(number)
         angles.append(angle)
         speeds.append(speed)
         quantities.append(quantity)
@@ -609,6 +706,9 @@ def _parse(
         raise DataError(file, header_line, "no data rows after the header row")
     if setup is None:
         setup = _build_setup(setup_fields, file) if setup_fields else _default_setup(file)
+    for _, idx, problem in _implausible(np.array(quantities, dtype=str), np.array(values)):
+        more = f" (and {idx.size - 1} more lines)" if idx.size > 1 else ""
+        warnings.warn(f"{file}, line {lines[idx[0]]}{more}: {problem}", DataWarning, stacklevel=4)
     return Dataset(
         name=name,
         angle_deg=np.array(angles),
@@ -652,8 +752,12 @@ def load_csv(
     Raises [`DataError`][] (naming the file, the line and the problem) on: a missing, unexpected,
     duplicated or misplaced column in the header row; a row with the wrong number of fields; an
     unknown quantity; a non-numeric or non-finite angle, speed or value; an angle outside `[0, 90)`;
-    a speed `<= 0`; a malformed `# setup:` line; a file with no header row or no data rows. Raises
-    `FileNotFoundError` when the file does not exist.
+    a speed `<= 0` (90 degrees and speed 0 are no impact: nothing to measure); an absurd magnitude
+    (a value beyond [`PLAUSIBLE`][]'s limit for its quantity, e.g. a ratio above 1000, or a speed
+    above 1e5 m/s); a malformed `# setup:` line; a file with no header row or no data rows.
+    Raises `FileNotFoundError` when the file does not exist. Warns ([`DataWarning`][], naming the
+    file and line) about values implausible for their quantity: a COR above 1.5, a rebound angle
+    outside [-90, 90], values that look like percentages.
     """
     path = Path(path)
     file = str(path)

@@ -45,6 +45,7 @@ import functools
 import math
 import os
 import sys
+import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
@@ -54,13 +55,14 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from ._data import QUANTITIES, Dataset, SphereSetup, resolve_dataset
+from ._data import QUANTITIES, Dataset, DataWarning, SphereSetup, check_values, resolve_dataset
 from ._observables import OBSERVABLES, sphere_rebound
 from ._restitution import RULE_KINDS, RULES, AbstractRule, RuleSpec
 
 __all__ = [
     "Comparison",
     "FitResult",
+    "FitWarning",
     "compare_rules",
     "default_coef_bounds",
     "default_optimizer",
@@ -68,6 +70,13 @@ __all__ = [
 ]
 
 PARAMETERS: tuple[str, ...] = ("mu", "coef")
+
+
+class FitWarning(UserWarning):
+    """A fit that ended in doubt: not converged (a non-finite loss, a parameter the data do not
+    depend on) or with every fitted parameter on a bound of its range."""
+
+
 _PAD = 32  # rows are padded to a multiple of this (weight 0), to share compiled functions
 _NSTARTS = 8  # default number of starts, all run at once (vmapped)
 _MU_GRID = (0.01, 0.03, 0.06, 0.1, 0.15, 0.25, 0.4, 0.7)
@@ -406,7 +415,9 @@ class FitResult:
     - `loss`: the sum of squared weighted residuals; `aic`: `n ln(loss / n) + 2 k` (NaN when
       `n <= k`: the fit is then exact and AIC undefined).
     - `n_points`, `n_params`; `iterations` (optax plus polishing, of the winning start);
-      `converged`.
+      `converged`: the optimiser stopped on its criteria at a finite loss at which every fitted
+      parameter matters (False, with a [`jaximpact.FitWarning`][], for a non-finite loss or
+      Jacobian or a parameter the data do not depend on); `exact`: every weighted residual ~0.
     - `data`: the name of the data set; `setup`: the [`jaximpact.SphereSetup`][] used.
     """
 
@@ -439,6 +450,12 @@ class FitResult:
     min_angle: float | None = None
     max_angle: float | None = None
     _model: _Model | None = dataclasses.field(default=None, repr=False)
+
+    @property
+    def exact(self) -> bool:
+        """Whether the model reproduces every point to rounding (all weighted residuals ~0)."""
+        r = np.asarray(self.weighted_residuals, float)
+        return bool(np.all(np.isfinite(r)) and np.all(np.abs(r) <= 1e-6))
 
     @property
     def rule_class(self) -> type[AbstractRule]:
@@ -476,6 +493,7 @@ class FitResult:
             "n_params": self.n_params,
             "iterations": self.iterations,
             "converged": bool(self.converged),
+            "exact": self.exact,
         }
 
     def summary(self) -> str:
@@ -521,7 +539,13 @@ def _spread_weights(quantity, value, quantities, weights):
     out = {}
     for q in quantities:
         v = value[quantity == q]
-        spread = float(np.std(v)) if len(v) > 1 else 0.0
+        with np.errstate(over="ignore", invalid="ignore"):
+            spread = float(np.std(v)) if len(v) > 1 else 0.0
+        if not math.isfinite(spread):
+            raise ValueError(
+                f"fit: the measured values of {q} are too large to weigh (their spread is not "
+                "finite): check the data's units"
+            )
         if not spread > 0:
             spread = float(np.max(np.abs(v))) if len(v) and np.max(np.abs(v)) > 0 else 1.0
         out[q] = 1.0 / spread
@@ -556,6 +580,15 @@ def _prepare(data, *, particle, setup, min_angle, max_angle, quantities) -> Data
             f"{min_angle if min_angle is not None else '-inf'} to "
             f"{max_angle if max_angle is not None else 'inf'} deg)"
         )
+    for column in ("angle_deg", "speed_m_s", "value"):
+        arr = getattr(selected, column)
+        if not np.all(np.isfinite(arr)):
+            i = int(np.argmax(~np.isfinite(arr)))
+            raise ValueError(
+                f"fit: {data.name}: {column} of point {i} ({selected.quantity[i]}) is not finite: "
+                f"{arr[i]!r}"
+            )
+    check_values(selected, warn=selected.path is None)
     bad = (selected.quantity == "tangential_cor") & (selected.angle_deg == 0.0)
     if np.any(bad):
         raise ValueError(
@@ -614,6 +647,12 @@ def fit(
       `jax_enable_x64` is on, else float32). float32 fits stop at looser tolerances (about 1e-4).
 
     **Returns:** a [`jaximpact.FitResult`][].
+
+    Data are checked first: non-finite or absurd values (beyond `jaximpact._data.PLAUSIBLE`'s
+    limits) are a `ValueError`; values implausible for their quantity warn
+    ([`jaximpact.DataWarning`][]; [`jaximpact.load_csv`][] does so with file and line). A fit in
+    doubt warns ([`jaximpact.FitWarning`][]): a non-finite loss or Jacobian, or a parameter the data
+    do not depend on (then `converged` is False), or every fitted parameter on a bound.
     """
     rule_cls = _rule_class(rule)
     if isinstance(rule, AbstractRule) and coef is None:
@@ -711,6 +750,45 @@ def fit(
         "mu": bool(mask[0] and theta_b[0] <= 1e-6),
         "coefficient": bool(mask[1] and (theta_b[1] - blo <= near or bhi - theta_b[1] <= near)),
     }
+    # Convergence is claimed only for a finite loss at which every fitted parameter matters: a
+    # non-finite residual or Jacobian (overflow), or a parameter the data do not depend on (its
+    # Jacobian column is zero, so it never moved from its start), is no converged fit.
+    converged = bool(done[best])
+    finite = math.isfinite(rss) and bool(np.all(np.isfinite(r)))
+    finite_j = bool(np.all(np.isfinite(J[:, mask])))
+    shown = ("mu", f"the coefficient {rule_cls.symbol}")
+    inert = [shown[i] for i in range(2) if mask[i] and finite_j and not np.any(J[:, i])]
+    if not finite or not finite_j:
+        converged = False
+        warnings.warn(
+            f"fit: {rule_cls.name}: the loss or its Jacobian is not finite at the end (overflow?): "
+            "not converged; check the data's magnitudes and units",
+            FitWarning,
+            stacklevel=2,
+        )
+    elif inert:
+        converged = False
+        warnings.warn(
+            f"fit: {rule_cls.name}: the fitted quantities do not depend on "
+            f"{' and '.join(inert)} here: not converged (hold it fixed with fit=..., or add data "
+            "that depend on it)",
+            FitWarning,
+            stacklevel=2,
+        )
+    fitted_names = [k for k, m in zip(("mu", "coefficient"), mask) if m]
+    if fitted_names and all(at_bound[k] for k in fitted_names):
+        values = [
+            f"{name} = {value:.4g}"
+            for name, value, m in zip(("mu", rule_cls.symbol), theta_b, mask)
+            if m
+        ]
+        warnings.warn(
+            f"fit: {rule_cls.name}: every fitted parameter ended at a bound of its range "
+            f"({', '.join(values)}): the model does not fit these data inside the rule's range; "
+            "check the data (units, percent?)",
+            FitWarning,
+            stacklevel=2,
+        )
     return FitResult(
         rule=rule_cls.name,
         symbol=rule_cls.symbol,
@@ -735,7 +813,7 @@ def fit(
         n_points=n_all,
         n_params=k,
         iterations=int(iters[best]),
-        converged=bool(done[best]),
+        converged=converged,
         data=selected.name,
         setup=selected.setup,
         min_angle=min_angle,
@@ -873,7 +951,11 @@ class Comparison:
         rows = []
         notes = []
         if any(math.isnan(f.aic) for f in self.fits):
-            notes.append("AIC n/a: no more points than fitted parameters (the fit is exact)")
+            exact = all(f.exact for f in self.fits if math.isnan(f.aic))
+            notes.append(
+                "AIC n/a: no more points than fitted parameters"
+                + (" (the fit is exact)" if exact else "")
+            )
         for f in self.fits:
             row = [f.rule, _pm_cell(f.mu, f.stderr["mu"], "mu" in f.fitted)]
             row.append(
@@ -953,7 +1035,9 @@ def compare_rules(
                 raise ValueError(
                     f"compare_rules: coef={c!r} is outside the {cls.name} range [{lo}, {hi}]"
                 )
-        fits.append(fit(selected, rule=cls, coef=c, progress=progress, **kwargs))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DataWarning)  # the data were checked above
+            fits.append(fit(selected, rule=cls, coef=c, progress=progress, **kwargs))
     return Comparison(
         fits=tuple(fits),
         data=selected.name,

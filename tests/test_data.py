@@ -2,6 +2,7 @@
 
 import math
 import pickle
+import re
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from jaximpact._data import (
     QUANTITIES,
     DataError,
     Dataset,
+    DataWarning,
     SphereSetup,
     load_csv,
     load_dataset,
@@ -183,12 +185,15 @@ def test_round_trip_through_to_csv(tmp_path):
             st.floats(0.0, 89.999, allow_nan=False),
             st.floats(1e-6, 1e3, allow_nan=False),
             st.sampled_from(QUANTITIES),
-            st.floats(-1e6, 1e6, allow_nan=False),
+            # every value short of the absurd (PLAUSIBLE's limits: 360 for an angle, 1e3 for a
+            # ratio); implausible ones only warn
+            st.floats(-300.0, 300.0, allow_nan=False),
         ),
         min_size=1,
         max_size=8,
     )
 )
+@pytest.mark.filterwarnings("ignore::jaximpact.DataWarning")
 def test_round_trip_property(tmp_path_factory, rows):
     angle, speed, quantity, value = zip(*rows, strict=True)
     data = Dataset("p", angle, speed, quantity, value, SphereSetup(0.01, 7800.0))
@@ -240,6 +245,11 @@ BAD_FILES = {
     "negative angle": (f"{HEADER}\n-1,2,normal_cor,0.5\n", 2, "outside [0, 90)"),
     "zero speed": (f"{HEADER}\n10,0,normal_cor,0.5\n", 2, "speed_m_s must be > 0"),
     "negative speed": (f"{HEADER}\n10,-2,normal_cor,0.5\n", 2, "speed_m_s must be > 0"),
+    "angle 90 is grazing": (f"{HEADER}\n90,2,normal_cor,0.5\n", 2, "no impact"),
+    "absurd value 1e308": (f"{HEADER}\n10,2,normal_cor,0.5\n20,2,normal_cor,1e308\n", 3, "absurd"),
+    "absurd value 1e160": (f"{HEADER}\n10,2,rebound_spin_rad_s,1e160\n", 2, "absurd"),
+    "absurd angle value": (f"{HEADER}\n10,2,rebound_angle_deg,400\n", 2, "value 400.0 is absurd"),
+    "absurd speed": (f"{HEADER}\n10,1e308,normal_cor,0.5\n", 2, "speed_m_s 1e+308 is absurd"),
     "empty file": ("", 1, "empty file"),
     "only comments": ("# a\n# b\n\n# c\n", 4, "empty file"),
     "no data rows": (f"# a\n{HEADER}\n# b\n\n", 2, "no data rows"),
@@ -375,3 +385,25 @@ def test_sphere_setup():
     with pytest.raises(ValueError, match="density_kg_m3 or mass_kg"):
         SphereSetup(radius_m=0.01, density_kg_m3=None)
     assert "solid sphere" in setup.summary()
+
+
+@pytest.mark.parametrize(
+    "rows,phrase,line",
+    [
+        (["30,3.9,tangential_cor,85", "40,3.9,tangential_cor,93"], "look like percentages", 2),
+        (["30,3.9,normal_cor,0.8", "40,3.9,normal_cor,1.6"], "normal_cor 1.6 is outside", 3),
+        (["30,3.9,rebound_angle_deg,120"], "rebound_angle_deg 120 is outside", 2),
+        (["30,3.9,loss_coefficient,1.2"], "plausible range [-0.5, 1]", 2),
+    ],
+)
+def test_implausible_values_warn_naming_file_and_line(tmp_path, rows, phrase, line):
+    path = write(tmp_path, "\n".join([HEADER, *rows]) + "\n", "odd.csv")
+    with pytest.warns(DataWarning, match=rf"odd.csv, line {line}.*{re.escape(phrase)}"):
+        data = load_csv(path)
+    assert len(data) == len(rows)  # kept: implausible is not invalid
+
+
+def test_plausible_data_do_not_warn(recwarn):
+    for name in DATASETS:
+        load_dataset(name)
+    assert not [w for w in recwarn if issubclass(w.category, DataWarning)]

@@ -12,7 +12,18 @@ import numpy as np
 import optax
 import pytest
 
-from jaximpact import Dataset, Ivanov, Newton, Poisson, Stronge, load_dataset, sphere_rebound
+from jaximpact import (
+    Dataset,
+    DataWarning,
+    FitWarning,
+    Ivanov,
+    Newton,
+    Poisson,
+    Stronge,
+    load_csv,
+    load_dataset,
+    sphere_rebound,
+)
 from jaximpact._cli import main
 from jaximpact._fit import (
     Comparison,
@@ -262,6 +273,65 @@ def test_bad_arguments():
         fit(head_on)
     with pytest.raises(ValueError, match="neither a built-in data set"):
         fit("no-such-data")
+
+
+# --------------------------------------------------------------------------------------------------
+# Careless data: no false success
+
+
+def test_absurd_or_nonfinite_data_are_refused():
+    for value, match in ((1e160, "absurd for tangential_cor"), (np.inf, "not finite")):
+        bad = Dataset(
+            name="x",
+            angle_deg=[30.0, 40.0, 50.0],
+            speed_m_s=[3.9] * 3,
+            quantity=["tangential_cor"] * 3,
+            value=[0.7, value, 0.7],
+            setup=SETUP,
+        )
+        with pytest.raises(ValueError, match=match):
+            fit(bad, rule="newton")
+
+
+def test_a_parameter_the_data_do_not_constrain_is_no_convergence():
+    # Head-on normal_cor does not depend on mu: the fit may not claim convergence, and with two
+    # contradictory points for two parameters AIC is undefined but the fit is not exact.
+    data = Dataset(
+        name="head-on",
+        angle_deg=[0.0, 0.0],
+        speed_m_s=[3.9, 3.9],
+        quantity=["normal_cor", "normal_cor"],
+        value=[0.5, 0.9],
+        setup=SETUP,
+    )
+    with pytest.warns(FitWarning, match="do not depend on mu"):
+        r = fit(data, rule="newton")
+    assert not r.converged and not r.exact and math.isnan(r.aic)
+    d = r.to_dict()
+    assert d["converged"] is False and d["exact"] is False and d["loss"] > 0
+    table = Comparison(
+        fits=(r,),
+        data=r.data,
+        n_points=r.n_points,
+        quantities=r.quantities,
+        min_angle=None,
+        max_angle=None,
+        setup=r.setup,
+    ).table()
+    assert "AIC n/a: no more points than fitted parameters" in table
+    assert "the fit is exact" not in table and "NO" in table
+
+
+def test_percent_data_warn_and_the_fit_says_it_is_at_its_bounds(tmp_path):
+    good = synthetic(Newton, 0.15, 0.8, quantities=("tangential_cor",), angles=ANGLES[2:])
+    path = tmp_path / "percent.csv"
+    rows = [f"{a},{s},{q},{100 * v:.1f}" for a, s, q, v in good.to_rows()]
+    path.write_text("angle_deg,speed_m_s,quantity,value\n" + "\n".join(rows) + "\n")
+    with pytest.warns(DataWarning, match="look like percentages"):
+        data = load_csv(path, setup=SETUP)
+    with pytest.warns(FitWarning, match="every fitted parameter ended at a bound"):
+        r = fit(data, rule="newton")
+    assert r.at_bound == {"mu": True, "coefficient": True}
 
 
 def test_float32_fit():
