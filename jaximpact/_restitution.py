@@ -71,10 +71,9 @@ def check_numeric(x, name: str, expected: str = "a number") -> None:
     it should be (e.g. `"a (2, 2) or (3, 3) array"`)."""
     dtype = getattr(x, "dtype", None)
     if dtype is not None and hasattr(x, "shape"):  # an array or a tracer
-        kind = np.dtype(dtype).kind
-        if kind in "iuf":
-            return
-        raise TypeError(f"{name} must be {expected} of real numbers, got an array of dtype {dtype}")
+        if jnp.issubdtype(dtype, jnp.floating) or jnp.issubdtype(dtype, jnp.integer):
+            return  # (bfloat16 and friends included)
+        raise TypeError(f"{name} must be {expected} (real numbers), got an array of dtype {dtype}")
     if isinstance(x, (str, bytes)):
         raise TypeError(
             f"{name} must be {expected}, got the string {x!r}; convert it first, e.g. float({x!r})"
@@ -98,7 +97,7 @@ def check_numeric(x, name: str, expected: str = "a number") -> None:
         what = {"b": "boolean", "c": "complex", "U": "string", "S": "bytes"}.get(
             arr.dtype.kind, str(arr.dtype)
         )
-        raise TypeError(f"{name} must be {expected} of real numbers, got {what} values")
+        raise TypeError(f"{name} must be {expected} (real numbers), got {what} values")
 
 
 def _as_coefficient(x: ArrayLike, rule: str = "the rule", symbol: str = "coefficient") -> Scalar:

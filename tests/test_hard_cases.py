@@ -166,7 +166,13 @@ def test_tiny_mu_tends_to_frictionless(rule):
     ref = ji.solve(C, v, mu=None, rule=rule)
     for mu in (1e-300, 1.8e-197, 1e-30, 1e-17, 1e-15):
         s = ji.solve(C, v, mu=mu, rule=rule, throw=False)
-        assert bool(s.ok), (mu, ji.status_message(s.status))
+        # the frictionless solve's status: successful, or for eta < 0 still_approaching (without
+        # friction Ivanov's eta < 0 always ends in compression)
+        want = "still_approaching" if float(rule.coefficient) < 0 else "successful"
+        assert ji.status_name(s.status_code) == ji.status_name(ref.status_code) == want, (
+            mu,
+            ji.status_message(s.status),
+        )
         # the turning 3-D path is integrated: within the ODE path's stated 10 x rtol (default rtol
         # 1e-11) relative to |I|. Measured: 1e-14 for every rule. Before events were re-stepped
         # (`_slip_ode._polish`) energetic ends read W or E from Dopri8's dense output and were
