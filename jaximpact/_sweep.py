@@ -15,7 +15,12 @@ How a sweep runs:
   run (`jax.distributed.initialize`) every process makes the same `sweep` call; each feeds only the
   rows of its own devices (`jax.make_array_from_process_local_data`) and receives the gathered result.
 - `solve(..., throw=False)` inside `vmap`: a bad row (NaN input, negative `mu`, coefficient out of
-  range, a failed integration) gets its status and NaN values; the other rows are untouched.
+  range, an angle or speed outside the scene's domain, a failed integration) gets its status and NaN
+  values; the other rows are untouched. Outcomes that are not a success (`overflow`,
+  `still_approaching`) are statuses too (regime `failed`).
+- Before anything is computed the output path is checked (`out=`: format, dependency, directory)
+  and the sizes are estimated (the output file against the free disk, the kept result against the
+  available memory): a sweep the machine cannot hold is refused unless `force=True`.
 - Only what is needed is simulated: the sphere (tangentially isotropic `C`), every planar scene and
   every frictionless one are closed form and never trace the ODE path. For a 3-D scene with friction
   the closed-form kernel also reports which rows' slip direction can turn; only those rows are
@@ -46,11 +51,13 @@ import dataclasses
 import decimal
 import math
 import os
+import shutil
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -327,28 +334,42 @@ def _sphere_row(g, *, rule_cls, static, solve_options):
 def _rod_row(g, *, rule_cls, static, solve_options):
     from ._bodies import rod_on_plane
 
+    outside = None
     if static["velocity"] == "nt":
         v_n, v_t = g["v_n"], g["v_t"]
     else:
-        a = jnp.deg2rad(g["angle_deg"])
-        v_n, v_t = -g["speed_m_s"] * jnp.cos(a), g["speed_m_s"] * jnp.sin(a)
+        # the sphere's domain (and the data files'): [0, 90] degrees, speed >= 0; 90 is grazing
+        deg, speed = g["angle_deg"], g["speed_m_s"]
+        a = jnp.deg2rad(deg)
+        finite = jnp.isfinite(deg) & jnp.isfinite(speed)
+        outside = finite & ~((deg >= 0) & (deg <= 90) & (speed >= 0))
+        v_n = jnp.where(deg == 90, 0.0, -speed * jnp.cos(a))
+        v_n = jnp.where(outside, jnp.nan, v_n)
+        v_t = speed * jnp.sin(a)
     m, L = g["mass"], g["half_length"]
     J = m * L * L / 3.0 if g.get("inertia") is None else g["inertia"]
     scene = rod_on_plane(
         half_length=L, mass=m, inertia=J, phi=g["phi"], v_n=v_n, v_t=v_t, omega=g["omega"]
     )
-    return _scene_columns(scene.C, scene.v_minus, scene, g, rule_cls, static, solve_options)
+    return _scene_columns(
+        scene.C, scene.v_minus, scene, g, rule_cls, static, solve_options, outside=outside
+    )
 
 
-def _scene_columns(C, v, scene, g, rule_cls, static, solve_options, path=None):
+def _scene_columns(C, v, scene, g, rule_cls, static, solve_options, path=None, outside=None):
     mu = None if static["frictionless"] else g["mu"]
     opts = dict(solve_options)
     if path is not None:
         opts["path"] = path
     sol = solve(C, v, mu=mu, rule=rule_cls(g["coef"]), throw=False, **opts)
+    if outside is not None:
+        code = jnp.where(outside, STATUS_NAMES.index("invalid_input"), sol.status_code)
+        sol = eqx.tree_at(lambda s: s.status._value, sol, code.astype(sol.status_code.dtype))
     out = {}
     if scene is not None:
-        out["loss_coefficient"] = -sol.energy_change / scene.kinetic_energy()
+        # no impact: nothing measured (NaN), as for the sphere's observables
+        loss = -sol.energy_change / scene.kinetic_energy()
+        out["loss_coefficient"] = jnp.where(sol.status_code == _NO_IMPACT, jnp.nan, loss)
     out.update(_solution_columns(sol, _components(C.shape[0])))
     out["energy_gain"] = _energy_gain(v, sol.v_plus, sol.impulse, sol.energy_change)
     return out
@@ -684,7 +705,29 @@ def _table_kind(path) -> str:
         return "csv"
     if p.endswith(".parquet") or p.endswith(".pq"):
         return "parquet"
-    raise ValueError(f"out: {str(path)!r} must end in .csv or .parquet")
+    raise ValueError(
+        f"out: {str(path)!r} must end in .csv or .parquet (or .csv.gz, .pq): the table's format"
+    )
+
+
+def check_out(path) -> str:
+    """Validate an output table's path before any work: a supported extension (`.csv`, `.csv.gz`,
+    `.parquet`, `.pq`), its optional dependency installed (pandas for CSV, pyarrow for Parquet), an
+    existing and writable directory, and not a directory itself. Returns the kind (`csv` or
+    `parquet`); raises `ValueError` (or `ImportError` for a missing dependency) naming the path."""
+    p = os.path.abspath(os.fspath(path))
+    if os.path.isdir(p):
+        raise ValueError(f"out: {os.fspath(path)!r} is a directory; give a file name in it")
+    kind = _table_kind(path)
+    _require("pandas" if kind == "csv" else "pyarrow", "tables")
+    d = os.path.dirname(p)
+    if not os.path.exists(d):
+        raise ValueError(f"out: the directory {d!r} does not exist; create it first")
+    if not os.path.isdir(d):
+        raise ValueError(f"out: {d!r} is not a directory")
+    if not os.access(d, os.W_OK | os.X_OK) or (os.path.exists(p) and not os.access(p, os.W_OK)):
+        raise ValueError(f"out: {os.fspath(path)!r} is not writable (check the permissions)")
+    return kind
 
 
 def _require(module: str, extra: str):
@@ -734,13 +777,7 @@ class _FileSink:
         self.categories = categories
         self.writer = None
         self.first = True
-        if self.kind == "csv":
-            _require("pandas", "tables")
-        else:
-            _require("pyarrow", "tables")
-        d = os.path.dirname(os.path.abspath(self.path))
-        if not os.path.isdir(d):
-            raise ValueError(f"out: the directory {d!r} does not exist")
+        check_out(path)
 
     def write(self, columns: dict):
         if self.kind == "csv":
@@ -779,7 +816,9 @@ class SweepResult:
     - `grid`: the grid's axes (name -> values) for a grid sweep, else None.
     - `info`: how it ran: `rows`, `chunk_size`, `n_chunks`, `n_devices`, `n_processes`,
       `memory_budget_bytes`, `bytes_per_row` (estimated working memory), `compile_s`, `run_s`,
-      `rows_per_s`, `n_ode_rows`, `ode_chunk_size`, `dtype`.
+      `rows_per_s`, `n_ode_rows`, `ode_chunk_size`, `dtype`, and the estimates made before the
+      run: `estimated_output_bytes` (with `out`), `free_disk_bytes`, `estimated_kept_bytes`,
+      `available_memory_bytes`.
 
     `result["name"]` is a column (`rule`, `status` and `regime` as arrays of names; their integer
     codes by `result.codes(name)`); `columns` lists them in table order. `to_pandas()`, `to_csv(path)`
@@ -1325,7 +1364,9 @@ def _swept_inputs(grid, table) -> dict[str, np.ndarray]:
     return swept
 
 
-def _chunking(plan: _Plan, placement, kept, budget, chunk_size, out_bytes_row, in_bytes_row):
+def _chunking(
+    plan: _Plan, placement, kept, budget, chunk_size, out_bytes_row, in_bytes_row, streaming=False
+):
     """Rows per chunk from the memory budget (or `chunk_size`): a multiple of the devices' tiles."""
     n_total = plan.inputs.n * len(plan.rules)
     io_bytes = 2 * in_bytes_row + 3 * sum(out_bytes_row.values())  # host and device copies
@@ -1339,17 +1380,147 @@ def _chunking(plan: _Plan, placement, kept, budget, chunk_size, out_bytes_row, i
         chunk = -(-int(chunk_size) // unit) * unit
         return chunk, io_bytes, kept_bytes, chunk_budget
     if chunk_budget < unit * io_bytes:
+        chunk_mb = (unit * io_bytes + temp_bytes) / 1e6
+        if streaming:
+            need = (
+                f"keeping {len(kept)} output columns in memory needs about "
+                f"{kept_bytes / 1e9:.3g} GB and one chunk {chunk_mb:.3g} MB"
+                if kept
+                else f"one chunk of the streamed table needs about {chunk_mb:.3g} MB"
+            )
+            fix = (
+                "raise the budget, write fewer columns (columns=[...] or columns='observables'; "
+                "--columns on the command line)"
+                + (", or keep fewer columns in memory (keep=)" if kept else "")
+            )
+        else:
+            need = (
+                f"keeping {len(kept)} output columns of {n_total} rows in memory needs about "
+                f"{kept_bytes / 1e9:.3g} GB, and a chunk needs {chunk_mb:.3g} MB more"
+            )
+            fix = (
+                "stream the table to a file (out=...), keep fewer columns (columns=[...] or "
+                "columns='observables'), or raise the budget"
+            )
         raise ValueError(
-            f"memory_budget_bytes={budget} is too small: keeping {len(kept)} output columns of "
-            f"{n_total} rows in memory needs about {kept_bytes / 1e9:.3g} GB, and a chunk needs "
-            f"{(unit * io_bytes + temp_bytes) / 1e6:.3g} MB more; stream the table to a file "
-            "(out=...), keep fewer columns (columns=[...] or columns='observables'), or raise "
-            "the budget"
+            f"the memory budget of {budget} bytes (memory_budget_bytes=; --memory-budget on the "
+            f"command line) is too small: {need}; {fix}"
         )
     max_tiles = max(min(chunk_budget // io_bytes, _MAX_CHUNK_ROWS) // unit, 1)
     # A power of two of tiles, so that sweeps of similar sizes share one compiled program.
     tiles = _next_pow2(-(-plan.inputs.n // unit))
     return int(min(tiles, max_tiles)) * unit, io_bytes, kept_bytes, chunk_budget
+
+
+# Bytes per value of a CSV column (measured on sphere sweeps: a float64 result prints about 19
+# characters and a comma, a float32 one about 11), and the share a .csv.gz keeps.
+_CSV_FLOAT_BYTES = {8: 18, 4: 11, 2: 7}
+_GZIP_SHARE = 0.45
+
+
+def _csv_width(values: np.ndarray) -> float:
+    """The mean printed width (with the comma) of a column's values, from up to 1000 of them."""
+    flat = np.asarray(values).ravel()
+    if flat.size == 0:
+        return 1.0
+    sample = flat[:: max(1, flat.size // 1000)]
+    return float(np.mean([len(repr(float(x))) for x in sample])) + 1.0
+
+
+def _output_row_bytes(plan: _Plan, kind: str, cols, out_spec, gz: bool) -> float:
+    """An estimate of the bytes one row takes in the output table (`kind` csv or parquet)."""
+    total = 0.0
+    for _, name, comp in _input_columns(plan.inputs):
+        if kind == "parquet":
+            total += 0.0 if name in plan.inputs.consts else plan.dtype.itemsize
+            continue
+        if name in plan.inputs.consts:
+            value = np.asarray(plan.inputs.consts[name]).ravel()
+            i = 0 if comp is None else comp
+            total += _csv_width(value[i : i + 1])
+        elif plan.inputs.grid is not None:
+            total += _csv_width(plan.inputs.grid[name])
+        else:
+            col = np.asarray(plan.inputs.table[name])  # pyright: ignore
+            col = col.reshape(col.shape[0], -1)[:, comp] if comp is not None else col
+            total += _csv_width(col)
+    names = {"rule": plan.rules, "status": STATUS_NAMES, "regime": REGIMES}
+    total += 1.0 if kind == "parquet" else max(len(r) for r in plan.rules) + 1.0
+    for k in cols:
+        spec = out_spec[k]
+        n_values = int(np.prod(spec.shape[1:], dtype=np.int64))
+        dt = np.dtype(spec.dtype)
+        if kind == "parquet":
+            per = 1.0 if k in names else dt.itemsize
+        elif k in names:
+            per = max(len(x) for x in names[k]) + 1.0
+        elif dt.kind == "b":
+            per = 6.0
+        elif dt.kind in "iu":
+            per = 5.0
+        else:
+            per = _CSV_FLOAT_BYTES.get(dt.itemsize, 20)
+        total += per * n_values
+    return total * (_GZIP_SHARE if gz else 1.0)
+
+
+def _available_memory() -> int | None:
+    """The memory available to a new allocation (Linux: MemAvailable), or None if unknown."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _gb(n: float) -> str:
+    return f"{n / 1e9:.3g} GB"
+
+
+def _check_size(plan, out, kind, cols, kept, out_spec, kept_bytes, force) -> dict:
+    """Estimate the output file's size and the memory of the kept result; refuse (ValueError)
+    what the machine cannot hold unless `force`. Returns the estimates (for `info`)."""
+    n_total = plan.inputs.n * len(plan.rules)
+    est: dict[str, Any] = {"estimated_kept_bytes": int(kept_bytes)}
+    fixes = (
+        "sweep fewer rows, keep fewer columns (columns=[...] or columns='observables'; --columns "
+        "on the command line)"
+    )
+    if out is not None:
+        row = _output_row_bytes(plan, kind, cols, out_spec, str(out).lower().endswith(".gz"))
+        total = row * n_total
+        est["estimated_output_bytes"] = int(total)
+        if jax.process_index() == 0:
+            p = os.path.abspath(os.fspath(out))
+            free = shutil.disk_usage(os.path.dirname(p)).free
+            if os.path.isfile(p):
+                free += os.path.getsize(p)  # overwritten
+            est["free_disk_bytes"] = int(free)
+            if total > free and not force:
+                other = " or write Parquet (.parquet, smaller)" if kind == "csv" else ""
+                raise ValueError(
+                    f"sweep: the output {os.fspath(out)!r} would take about {_gb(total)} "
+                    f"({n_total} rows x about {row:.0f} bytes per row as {kind}), but its disk "
+                    f"has {_gb(free)} free; {fixes}{other}, or pass force=True (--force on the "
+                    "command line) to start anyway"
+                )
+    available = _available_memory()
+    if available is not None:
+        est["available_memory_bytes"] = int(available)
+        if kept_bytes > available and not force:
+            raise ValueError(
+                f"sweep: keeping {len(kept)} output columns of {n_total} rows in memory needs "
+                f"about {_gb(kept_bytes)}, but this machine has {_gb(available)} available; "
+                f"{fixes}, stream the table to a file (out=...) or pass force=True (--force on "
+                "the command line) to start anyway"
+            )
+    return est
 
 
 def sweep(
@@ -1367,6 +1538,7 @@ def sweep(
     progress: bool | None = None,
     dtype=None,
     solve_options: Mapping | None = None,
+    force: bool = False,
     **scene_params,
 ) -> SweepResult:
     """Evaluate a scene over a grid or a table of inputs, for one or several rules.
@@ -1408,10 +1580,17 @@ def sweep(
     - `dtype`: the floating dtype (default JAX's default float: float64 under `jax_enable_x64`).
     - `solve_options`: passed to [`jaximpact.solve`][] (`rtol`, `atol`, `solver`, `max_steps`,
         `stick_tol`, `path`, `adjoint`); `throw` is always False.
+    - `force`: start even when the size estimate says the machine cannot hold the result. Before
+        anything is computed the sweep estimates the output file's size (rows times the bytes of
+        a row in the chosen format and columns) against the free space of its disk, and the kept
+        result against the available memory; above either it raises a `ValueError` stating the
+        estimate and the fixes, unless `force=True`. The estimates are in `info`.
     - `scene_params`: constant inputs (the same for every row), e.g. `mu=0.12, radius=0.0025`, and
         static scene options (`particle=True` for the sphere). Inputs of the scenes:
 
-        - sphere: `angle_deg` (required), `speed_m_s` (1), `spin_rad_s` (0, spin about `+y`: the
+        - sphere: `angle_deg` (required; in `[0, 90]` degrees from the normal, as in the data
+          files: outside it, or with a negative speed, a row's status is `invalid_input`; 90
+          degrees or speed 0 is `no_impact`, with NaN observables), `speed_m_s` (1), `spin_rad_s` (0, spin about `+y`: the
           planar case), `spin_x_rad_s`, `spin_z_rad_s` (absent; giving either makes the scene 3-D,
           still closed form), `mu`, `coef` (required), `radius` (1), `mass` (1), `inertia`
           (default a solid sphere).
@@ -1430,6 +1609,7 @@ def sweep(
     `status`.
     """
     t_start = time.perf_counter()
+    out_kind = None if out is None else check_out(out)  # before any work
     plan = _build_plan(scene, grid, table, rules, solve_options, dtype, scene_params)
     cols = _select_columns(columns, plan.available, "columns")
     plan.outputs = tuple(cols)
@@ -1460,8 +1640,10 @@ def sweep(
     in_bytes_row = sum(
         int(np.prod(s, dtype=np.int64)) * plan.dtype.itemsize for s, _ in plan.x_spec.values()
     )
+    kept_total = plan.inputs.n * len(plan.rules) * sum(out_bytes_row[k] for k in kept)
+    estimates = _check_size(plan, out, out_kind, cols, kept, out_spec, kept_total, force)
     chunk, io_bytes, kept_bytes, chunk_budget = _chunking(
-        plan, placement, kept, budget, chunk_size, out_bytes_row, in_bytes_row
+        plan, placement, kept, budget, chunk_size, out_bytes_row, in_bytes_row, out is not None
     )
     ndev = placement.n
     unit = ndev * _TILE_CF
@@ -1516,6 +1698,7 @@ def sweep(
         "ode_chunk_size": ode_chunk,
         "dtype": str(plan.dtype),
         "out": None if out is None else str(out),
+        **estimates,
     }
     return SweepResult(
         scene=plan.scene_name,

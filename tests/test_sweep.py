@@ -13,7 +13,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaximpact import Ivanov, Newton, rod_on_plane, solve, sphere_on_plane, sphere_rebound
+from jaximpact import Ivanov, Newton, _sweep, rod_on_plane, solve, sphere_on_plane, sphere_rebound
 from jaximpact._cli import main
 from jaximpact._sweep import REGIMES, SweepResult, _build_plan, parse_values, sweep
 
@@ -189,16 +189,33 @@ def test_bad_rows_get_statuses_and_good_rows_their_values(base):
         np.testing.assert_array_equal(res[k][[0, 2, 4]], base[k][[3, 20, 33]], err_msg=k)
 
 
-def test_no_impact_and_coefficient_range_rows():
-    # 100 degrees moves away from the plane: no impact; coef = 1.5 is out of every rule's range.
+def test_no_impact_invalid_input_and_coefficient_range_rows():
+    # The data files' domain: an angle in [0, 90] from the normal, a speed >= 0. Outside it a row
+    # is invalid_input (100 or 120 degrees, a speed of -1); 90 degrees (grazing) and speed 0 are
+    # no impact, with no observables (NaN, not a normal COR of -1); coef = 1.5 is out of range.
     res = sweep(
         "sphere",
-        table={"angle_deg": [100.0, 30.0], "speed_m_s": [1.0, 1.0], "mu": [0.1, 0.1]},
+        table={
+            "angle_deg": [100.0, 30.0, 120.0, 30.0, 90.0, 30.0],
+            "speed_m_s": [1.0, 1.0, 1.0, -1.0, 1.0, 0.0],
+            "mu": [0.1] * 6,
+        },
         coef=0.8,
         rules="ivanov",
         chunk_size=CHUNK,
     )
-    assert res.status.tolist()[0] == "no_impact" and res["regime"][0] == "no_impact"
+    assert res.status.tolist() == [
+        "invalid_input",
+        "successful",
+        "invalid_input",
+        "invalid_input",
+        "no_impact",
+        "no_impact",
+    ]
+    assert res["regime"].tolist()[4:] == ["no_impact", "no_impact"]
+    for name in ("normal_cor", "tangential_cor", "loss_coefficient", "rebound_angle_deg"):
+        assert np.isnan(res[name][[0, 2, 3, 4, 5]]).all(), name
+    assert res["normal_cor"][1] > 0
     bad = sweep(
         "sphere",
         table={"angle_deg": [30.0], "speed_m_s": [1.0], "mu": [0.1], "coef": [1.5]},
@@ -443,6 +460,83 @@ def test_validation_errors(kwargs, match):
     kwargs = {k: v for k, v in kwargs.items() if v is not None or k == "coef"}
     with pytest.raises(ValueError, match=match):
         sweep(scene, **kwargs)
+
+
+def test_memory_budget_message_fits_the_call(tmp_path):
+    # Streamed already (out=): no advice to stream; both spellings of the budget are named.
+    grid = {"angle_deg": [1.0]}
+    with pytest.raises(ValueError, match="too small") as e:
+        sweep(
+            "sphere", grid=grid, mu=0.1, coef=0.5, out=tmp_path / "s.csv", memory_budget_bytes=1000
+        )
+    text = str(e.value)
+    assert "memory_budget_bytes=; --memory-budget on the command line" in text
+    assert "stream" not in text.replace("streamed", "") and "--columns" in text
+    with pytest.raises(ValueError, match=r"stream the table to a file \(out=\.\.\.\)"):
+        sweep("sphere", grid=grid, mu=0.1, coef=0.5, memory_budget_bytes=1000)
+
+
+def _no_compile(monkeypatch):
+    def fail(*args, **kwargs):
+        raise AssertionError("compiled before the output path was checked")
+
+    monkeypatch.setattr(_sweep._Kernel, "compile", fail)
+
+
+@pytest.mark.parametrize(
+    "out,match",
+    [
+        ("nodir/s.csv", "does not exist"),
+        (".", "is a directory"),
+        ("s.txt", "must end in .csv or .parquet"),
+        ("file.csv/s.csv", "is not a directory"),
+    ],
+)
+def test_output_path_is_checked_before_any_work(tmp_path, monkeypatch, out, match):
+    (tmp_path / "file.csv").write_text("x")
+    _no_compile(monkeypatch)
+    with pytest.raises(ValueError, match=match):
+        sweep("sphere", grid={"angle_deg": [1.0]}, mu=0.1, coef=0.5, out=tmp_path / out)
+
+
+def test_parquet_without_pyarrow_is_refused_before_any_work(tmp_path, monkeypatch):
+    _no_compile(monkeypatch)
+    monkeypatch.setitem(sys.modules, "pyarrow", None)
+    with pytest.raises(ImportError, match=r"pyarrow is needed.*jaximpact\[tables\]"):
+        sweep("sphere", grid={"angle_deg": [1.0]}, mu=0.1, coef=0.5, out=tmp_path / "s.parquet")
+
+
+def test_sizes_are_estimated_and_refused_unless_forced(tmp_path, monkeypatch):
+    grid = {"angle_deg": ANGLES, "speed_m_s": SPEEDS, "mu": MUS}  # the shared signature
+    real = _sweep.shutil.disk_usage
+    usage = real(tmp_path)
+    monkeypatch.setattr(_sweep.shutil, "disk_usage", lambda p: usage._replace(free=1000))
+    out = tmp_path / "s.csv"
+    with pytest.raises(ValueError, match=r"would take about .* GB .*rows x about .* bytes per row"):
+        sweep("sphere", grid=grid, coef=0.8, out=out, chunk_size=CHUNK)
+    assert not out.exists()
+    res = sweep("sphere", grid=grid, coef=0.8, out=out, chunk_size=CHUNK, force=True)
+    est = res.info["estimated_output_bytes"]
+    assert 0.7 < est / out.stat().st_size < 1.5  # the estimate is close to what is written
+    monkeypatch.setattr(_sweep.shutil, "disk_usage", real)
+    monkeypatch.setattr(_sweep, "_available_memory", lambda: 1000)
+    with pytest.raises(ValueError, match=r"in memory needs about .* force=True \(--force"):
+        sweep("sphere", grid=grid, coef=0.8, chunk_size=CHUNK)
+    kept = sweep("sphere", grid=grid, coef=0.8, chunk_size=CHUNK, force=True)
+    assert kept.info["estimated_kept_bytes"] > 1000
+
+
+def test_absurd_sweep_is_refused_at_once(tmp_path, monkeypatch):
+    # 1e9 rows to CSV: refused from the estimate, long before any row is computed
+    _no_compile(monkeypatch)
+    grid = {g: np.linspace(0, 1, 1000) for g in ("angle_deg", "mu", "coef")}
+    monkeypatch.setattr(
+        _sweep.shutil,
+        "disk_usage",
+        lambda p: _sweep.shutil._ntuple_diskusage(10**12, 0, 78 * 10**9),
+    )
+    with pytest.raises(ValueError, match=r"1000000000 rows .* 78 GB free"):
+        sweep("sphere", grid=grid, out=tmp_path / "s.csv")
 
 
 def test_memory_budget_bounds_kept_result():
