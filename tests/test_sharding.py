@@ -94,7 +94,7 @@ def test_four_simulated_devices(tmp_path):
     r1 = sweep("sphere", table=TABLE, coef=0.8, rules="newton", devices=1, chunk_size=32)
     assert r1.info["n_devices"] == 1 and r1.info["chunk_size"] == 1024
     got = np.load(out_npz)
-    assert r1.status.tolist()[8:] == ["nonfinite_input", "negative_mu", "no_impact"]
+    assert r1.status.tolist()[8:] == ["nonfinite_input", "negative_mu", "invalid_input"]
     np.testing.assert_array_equal(got["status"], r1.status_code)
     np.testing.assert_array_equal(got["regime"], r1.codes("regime"))
     for k in got.files:

@@ -78,9 +78,18 @@ def _solve_cases(cases, dtype=jnp.float64):
     return _solve_batch(Cs, vs, mus, kinds, coefs)
 
 
+def _assert_solved(sol):
+    """Every row solved: a success or, where Ivanov's eta < 0 ends the collision in compression,
+    still_approaching (V_n+ < 0, the values kept)."""
+    names = np.array([ji.status_name(c) for c in np.asarray(sol.status_code)])
+    approaching = names == "still_approaching"
+    assert np.all((names == "successful") | approaching), sorted(set(names))
+    assert np.all(np.asarray(sol.v_plus)[approaching, -1] < 0)
+
+
 def _check_against_reference(cases, tol_rel):
     sol = _solve_cases(cases)
-    assert np.all(np.asarray(sol.ok))
+    _assert_solved(sol)
     assert np.asarray(sol.used_ode).sum() >= len(cases) - 2
     checked = 0
     for i, (C, v, mu, name, coef) in enumerate(cases):
@@ -136,7 +145,8 @@ def test_ode_path_float32_within_10_rtol():
     # Measured on these 54 cases: 1.2e-5 on the impulse, 3.5e-6 on p_end (relative to |I|).
     cases = _cases(52, seed=20261213)
     ref, sol = _solve_cases(cases), _solve_cases(cases, jnp.float32)
-    assert sol.impulse.dtype == jnp.float32 and np.all(np.asarray(sol.ok))
+    assert sol.impulse.dtype == jnp.float32
+    _assert_solved(sol)
     assert np.asarray(sol.used_ode).sum() >= len(cases) - 2
     scale = np.linalg.norm(np.asarray(ref.impulse), axis=1)
     err = np.abs(np.asarray(sol.impulse, float) - np.asarray(ref.impulse)).max(axis=1) / scale
