@@ -33,7 +33,7 @@ import numpy as np
 import pytest
 
 from jaximpact import Ivanov, Newton, Poisson, Stronge, solve, sphere_rebound
-from jaximpact._solution import SCALAR_FIELDS
+from jaximpact._solution import SCALAR_FIELDS, STATUS_NAMES
 
 jax.config.update("jax_enable_x64", True)
 
@@ -80,9 +80,12 @@ def flat_outputs(sol):
 
 
 def flags(sol):
-    """The regime of a solution: stuck, reversed, slip stopped before the end, integrated."""
+    """The regime of a solution: stuck, reversed, slip stopped before the end, integrated, solved
+    (a success, or still_approaching: Ivanov's eta < 0 ending in compression, whose values and
+    gradients are the formula's)."""
+    solved = sol.ok | (sol.status_code == STATUS_NAMES.index("still_approaching"))
     return jnp.stack(
-        [sol.stuck, sol.reversed, jnp.isfinite(sol.p_stick), sol.used_ode, sol.ok]
+        [sol.stuck, sol.reversed, jnp.isfinite(sol.p_stick), sol.used_ode, solved]
     ).astype(jnp.float64)
 
 
