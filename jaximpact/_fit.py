@@ -785,7 +785,7 @@ def fit(
         warnings.warn(
             f"fit: {rule_cls.name}: every fitted parameter ended at a bound of its range "
             f"({', '.join(values)}): the model does not fit these data inside the rule's range; "
-            "check the data (units, percent?)",
+            "check the data's units (percent?) or whether the rule suits them",
             FitWarning,
             stacklevel=2,
         )
