@@ -265,9 +265,11 @@ def solve(
         checking the closed forms and timing them against the integrator).
     - `adjoint`: the diffrax adjoint (default `RecursiveCheckpointAdjoint`, reverse mode); pass
         `diffrax.ForwardMode()` to use `jax.jvp`/`jax.jacfwd` through an integrated path.
-    - `throw`: raise on bad input, solver failure or overflow (eagerly with a `ValueError` when the
-        inputs are concrete, through `equinox.error_if` under `jit`); with `throw=False` the failure
-        is reported in `status`, per row under `jax.vmap`, and the other rows are untouched.
+    - `throw`: raise on bad input, solver failure or overflow (when the inputs are concrete, as a
+        Python error whose text is the message: `ValueError` for bad input and overflow,
+        `RuntimeError` for a failed integration; through `equinox.error_if` under `jit`); with
+        `throw=False` the failure is reported in `status`, per row under `jax.vmap`, and the other
+        rows are untouched.
         A non-numeric argument (a string, `None` for `C`, a ragged nested list) is a `TypeError` or
         `ValueError` naming the argument, whatever `throw` says.
 
