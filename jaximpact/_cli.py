@@ -99,6 +99,11 @@ def _enable_compilation_cache() -> None:
     # Every program of a command is cached: the small ones too (defaults: 1 s and a size floor).
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", -1)
+    # The cache above is looked up only after a program is traced, and tracing is most of a cached
+    # `fit` or `paper`: their traced programs are kept too (`jaximpact._programs`).
+    from ._programs import set_store
+
+    set_store(path / "programs")
 
 
 def version() -> str:
@@ -209,105 +214,105 @@ def solution_to_dict(sol) -> dict:
 # jaximpact paper
 
 
-def paper_results() -> dict:
-    """The paper's worked examples recomputed by the library (section 3.2 rod, section 5 spheres)."""
+# Section 5 of the paper: (angle, measured loss coefficient, printed kappa, printed eta).
+_PAPER_SPHERES = ((0.0, 0.53, 0.69, 0.69), (45.0, 0.32, 0.87, 0.69), (75.0, 0.07, 1.49, 0.71))
+
+
+def _paper_kappa(angle: float, zeta: float, mu: float) -> float:
+    """Poisson's kappa of a particle that loses `zeta` of its energy, from (5.2) solved for it (kappa
+    may exceed 1: it does at 75 degrees)."""
+    c = math.cos(math.radians(angle))
+    s = math.sin(math.radians(angle))
+    if s <= mu * c:  # no slip: kappa = sqrt(1 - zeta)
+        return math.sqrt(1.0 - zeta)
+    # 1 - zeta = k^2 c^2 + (s - mu (1 + k) c)^2 -> quadratic in k
+    A = c * c + mu * mu * c * c
+    B = -2 * (s - mu * c) * mu * c
+    Cq = (s - mu * c) ** 2 - (1 - zeta)
+    return (-B + math.sqrt(B * B - 4 * A * Cq)) / (2 * A)
+
+
+def _paper_numbers(C, v, angles, zetas, kappas):
+    """Everything `paper` computes with the library, as one program (traced once, and kept between
+    runs by the command line's program store)."""
+    import jax
     import jax.numpy as jnp
+    import optimistix as optx
 
     from ._observables import sphere_rebound
     from ._restitution import Ivanov, Newton, Poisson
     from ._solve import solve
 
-    # Section 3.2: the end of a rod (L = 1, m = 1, J = 1/6) on a plane at phi = pi/4.
-    L, m, J, phi = 1.0, 1.0, 1.0 / 6.0, math.pi / 4
-    r1, r2 = L * math.cos(phi), L * math.sin(phi)
-    C = jnp.array([[1 / m + r1 * r1 / J, -r1 * r2 / J], [-r1 * r2 / J, 1 / m + r2 * r2 / J]])
-    v = jnp.array([0.6, -1.0])
-    # throw=False in this function: programs with JAX host callbacks (equinox's error_if) are not
-    # stored in the persistent compilation cache; the inputs are the paper's, known to be valid.
+    # throw=False: programs with JAX host callbacks (equinox's error_if) are not stored in the
+    # persistent compilation cache; the inputs are the paper's, known to be valid.
     sol = solve(C, v, mu=1.0, rule=Newton(0.8), throw=False)
     rod = {
-        "C": [[float(c) for c in row] for row in C],
-        "Z0": float(v[1] - 1.0 * abs(v[0])),
-        "p_stick": float(sol.p_stick),
-        "p_compression": float(sol.p_compression),
-        "p_end": float(sol.p_end),
-        "energy_change": float(sol.energy_change),
-        "kappa": float(sol.coefficients.poisson),
-        "eta_star": float(sol.coefficients.stronge),
-        "eta": float(sol.coefficients.ivanov),
-        "paper": {"p_stick": 0.086, "p_end": 0.77, "energy_change": 0.051, "kappa": 1.48},
+        "p_stick": sol.p_stick,
+        "p_compression": sol.p_compression,
+        "p_end": sol.p_end,
+        "energy_change": sol.energy_change,
+        "kappa": sol.coefficients.poisson,
+        "eta_star": sol.coefficients.stronge,
+        "eta": sol.coefficients.ivanov,
     }
 
-    # Section 5: mu = 0.12, loss coefficients at 0, 45, 75 degrees; the sphere as a particle.
-    import optimistix as optx
+    def particle(angle, rule, mu):
+        return sphere_rebound(
+            angle, 10.0, mu=mu, rule=rule, radius=1.0, mass=1.0, particle=True, throw=False
+        )
 
-    rows = []
-    for angle, zeta, k_paper, e_paper in (
-        (0.0, 0.53, 0.69, 0.69),
-        (45.0, 0.32, 0.87, 0.69),
-        (75.0, 0.07, 1.49, 0.71),
-    ):
-
-        def loss_residual(coef, args, rule_cls):
-            o = sphere_rebound(
-                angle,
-                10.0,
-                mu=0.12,
-                rule=rule_cls(coef),
-                radius=1.0,
-                mass=1.0,
-                particle=True,
-                throw=False,
-            )
-            return o.loss_coefficient - zeta
-
-        # kappa may exceed 1 (it does at 75 degrees): solve (5.2) for it directly.
-        c = math.cos(math.radians(angle))
-        s = math.sin(math.radians(angle))
-        mu = 0.12
-        if s <= mu * c:  # no slip: kappa = sqrt(1 - zeta)
-            kappa = math.sqrt(1.0 - zeta)
-        else:
-            # 1 - zeta = k^2 c^2 + (s - mu (1 + k) c)^2 -> quadratic in k
-            A = c * c + mu * mu * c * c
-            B = -2 * (s - mu * c) * mu * c
-            Cq = (s - mu * c) ** 2 - (1 - zeta)
-            kappa = (-B + math.sqrt(B * B - 4 * A * Cq)) / (2 * A)
-        sol_eta = optx.root_find(
-            lambda x, a: loss_residual(x, a, Ivanov),
+    def sphere(angle, zeta, kappa):
+        eta = optx.root_find(
+            lambda x, _: particle(angle, Ivanov(x), 0.12).loss_coefficient - zeta,
             # flip=True: the loss falls as eta rises. Stated, not detected: detection adds a check
             # with a host callback, which keeps the program out of the persistent cache.
             optx.Bisection(rtol=1e-12, atol=1e-12, flip=True),
-            jnp.asarray(0.5),
+            jnp.asarray(0.5, zetas.dtype),
             options=dict(lower=0.0, upper=1.0),
             throw=False,
-        )
-        eta = float(sol_eta.value)
-        check_k = None
-        if kappa <= 1.0:
-            check_k = float(
-                sphere_rebound(
-                    angle,
-                    10.0,
-                    mu=mu,
-                    rule=Poisson(kappa),
-                    radius=1.0,
-                    mass=1.0,
-                    particle=True,
-                    throw=False,
-                ).loss_coefficient
-            )
-        rows.append(
-            {
-                "angle_deg": angle,
-                "loss_coefficient": zeta,
-                "kappa": kappa,
-                "kappa_paper": k_paper,
-                "eta": eta,
-                "eta_paper": e_paper,
-                "loss_check_poisson": check_k,
-            }
-        )
+        ).value
+        # The loss that Poisson's kappa gives back (meaningful, and shown, for kappa <= 1 only).
+        check = particle(angle, Poisson(jnp.minimum(kappa, 1.0)), 0.12).loss_coefficient
+        return eta, check
+
+    eta, check = jax.vmap(sphere)(angles, zetas, kappas)
+    return rod, eta, check
+
+
+def paper_results() -> dict:
+    """The paper's worked examples recomputed by the library (section 3.2 rod, section 5 spheres)."""
+    import numpy as np
+
+    from ._programs import StoredProgram
+
+    # Section 3.2: the end of a rod (L = 1, m = 1, J = 1/6) on a plane at phi = pi/4.
+    L, m, J, phi = 1.0, 1.0, 1.0 / 6.0, math.pi / 4
+    r1, r2 = L * math.cos(phi), L * math.sin(phi)
+    C = np.array([[1 / m + r1 * r1 / J, -r1 * r2 / J], [-r1 * r2 / J, 1 / m + r2 * r2 / J]])
+    v = np.array([0.6, -1.0])
+    # Section 5: mu = 0.12, loss coefficients at 0, 45, 75 degrees; the sphere as a particle.
+    mu = 0.12
+    angles, zetas, k_paper, e_paper = (np.array(x) for x in zip(*_PAPER_SPHERES))
+    kappas = np.array([_paper_kappa(a, z, mu) for a, z in zip(angles, zetas)])
+    rod_values, eta, check = StoredProgram(_paper_numbers, "paper")(C, v, angles, zetas, kappas)
+    rod = {
+        "C": [[float(c) for c in row] for row in C],
+        "Z0": float(v[1] - 1.0 * abs(v[0])),
+        **{k: float(x) for k, x in rod_values.items()},
+        "paper": {"p_stick": 0.086, "p_end": 0.77, "energy_change": 0.051, "kappa": 1.48},
+    }
+    rows = [
+        {
+            "angle_deg": float(angles[i]),
+            "loss_coefficient": float(zetas[i]),
+            "kappa": float(kappas[i]),
+            "kappa_paper": float(k_paper[i]),
+            "eta": float(eta[i]),
+            "eta_paper": float(e_paper[i]),
+            "loss_check_poisson": float(check[i]) if kappas[i] <= 1.0 else None,
+        }
+        for i in range(len(angles))
+    ]
     return {"rod": rod, "spheres": rows}
 
 

@@ -57,6 +57,7 @@ import optax
 
 from ._data import QUANTITIES, Dataset, DataWarning, SphereSetup, check_values, resolve_dataset
 from ._observables import OBSERVABLES, sphere_rebound
+from ._programs import StoredProgram
 from ._restitution import RULE_KINDS, RULES, AbstractRule, RuleSpec
 
 __all__ = [
@@ -123,8 +124,7 @@ def _predict_one(theta, angle, speed, qidx, body, kind, particle):
     return jnp.stack([o.get(name) for name in OBSERVABLES])[qidx]
 
 
-@functools.partial(jax.jit, static_argnames=("particle",))
-def _evaluate(theta, angle, speed, qidx, weight, value, body, kind, *, particle):
+def _evaluate_rows(theta, angle, speed, qidx, weight, value, body, kind, *, particle):
     """For a batch of parameter pairs `theta` `(S, 2)`: the weighted residuals `(S, B)`, their
     Jacobian with respect to the natural parameters `(S, B, 2)` (forward mode: one `jax.jvp` per
     parameter) and the model values `(S, B)`. Starts and rows are flattened into one `vmap`, which
@@ -145,6 +145,11 @@ def _evaluate(theta, angle, speed, qidx, weight, value, body, kind, *, particle)
     return r, weight[None, :, None] * tangents.reshape(S, B, 2), pred
 
 
+# Jitted; the command line also keeps its traced program between runs (tracing it costs more than a
+# whole cached `jaximpact fit` otherwise).
+_evaluate = StoredProgram(_evaluate_rows, "fit_evaluate", static_argnames=("particle",))
+
+
 @dataclasses.dataclass(frozen=True)
 class _Model:
     """A rule, a body and the compiled evaluation, at one padded batch size."""
@@ -155,20 +160,22 @@ class _Model:
     nstarts: int
     size: int = _PAD  # rows per evaluation (the compiled batch); data are padded to it
 
-    @property
-    def body(self):
+    @functools.cached_property
+    def body(self) -> np.ndarray:
         s = self.setup
-        return jnp.asarray([s.radius_m, s.mass_kg, s.inertia_kg_m2], self.dtype)
+        return np.asarray([s.radius_m, s.mass_kg, s.inertia_kg_m2], self.dtype)
+
+    @functools.cached_property
+    def kind(self) -> np.ndarray:
+        return np.asarray(RULE_KINDS[self.rule_cls.name], np.int32)
 
     def evaluate(self, theta, rows):
         """`theta` `(S, 2)` natural parameters; `rows` padded arrays. Returns numpy `r, J, pred`."""
-        theta = jnp.asarray(theta, self.dtype)
+        # numpy arguments: the fit calls this about 300 times per rule, and building JAX arrays
+        # from Python values first costs more than the evaluation itself.
+        theta = np.asarray(theta, self.dtype)
         r, J, pred = _evaluate(
-            theta,
-            *rows,
-            self.body,
-            jnp.asarray(RULE_KINDS[self.rule_cls.name], jnp.int32),
-            particle=bool(self.setup.particle),
+            theta, *rows, self.body, self.kind, particle=bool(self.setup.particle)
         )
         return np.array(r, float), np.array(J, float), np.array(pred, float)
 
