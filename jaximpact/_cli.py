@@ -13,6 +13,7 @@ import math
 import os
 import re
 import sys
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -472,6 +473,12 @@ def _cmd_solve(args) -> int:
     except (ValueError, TypeError) as e:
         raise CLIError(str(e)) from None
     status = status_name(sol.status_code)
+    if status == "still_approaching":
+        # Valid inputs whose outcome is physically impossible: the values are the answer to what was
+        # asked, so they are printed, and the exit status says the outcome is not a rebound.
+        print(json.dumps(solution_to_dict(sol), indent=2))
+        print(f"jaximpact solve: {status}: {status_message(sol.status_code)}", file=sys.stderr)
+        return 1
     if status not in ("successful", "no_impact"):
         given = {
             "negative_mu": f"{mu_name} = {mu:g}",
@@ -554,6 +561,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _warning_printer(command: str):
+    def show(message, category, filename, lineno, file=None, line=None):
+        print(f"jaximpact {command}: warning: {message}", file=sys.stderr if file is None else file)
+
+    return show
+
+
 def main(argv: list[str] | None = None, *, cache: bool | None = None) -> int:
     """The `jaximpact` command. `cache`: use the persistent compilation cache; by default only when
     run as the command (`argv` None): a program that calls `main(argv)` keeps its JAX configuration."""
@@ -566,7 +580,10 @@ def main(argv: list[str] | None = None, *, cache: bool | None = None) -> int:
     if (argv is None if cache is None else cache) and not args.no_cache:
         _enable_compilation_cache()
     try:
-        return int(args.func(args) or 0)
+        with warnings.catch_warnings():
+            # One line per warning, naming the command (Python's default shows a source line).
+            warnings.showwarning = _warning_printer(args.command)
+            return int(args.func(args) or 0)
     except CLIError as e:
         print(f"jaximpact {args.command}: error: {e}", file=sys.stderr)
         return 2

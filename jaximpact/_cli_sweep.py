@@ -221,8 +221,8 @@ def run(args) -> int:
 
     from ._sweep import sweep
 
-    # The status column stays in memory (one byte a row) for the counts and the exit status.
-    keep = "observables" if args.plot or args.regime_plot else ["status"]
+    # Nothing stays in memory but what a plot needs: the sweep counts the statuses as it goes.
+    keep = "observables" if args.plot or args.regime_plot else None
     try:
         result = sweep(
             args.scene,

@@ -938,8 +938,11 @@ class SweepResult:
         return self.codes("status") == _SUCCESS
 
     def status_counts(self) -> dict[str, int]:
+        """Rows per status name (statuses with no row left out). Counted during the sweep, so a
+        sweep streamed to a file without keeping the `status` column has them too; empty when the
+        `status` column was not computed."""
         if "status" not in self._data:
-            return {}
+            return dict(self.info.get("status_counts") or {})
         counts = np.bincount(self.codes("status").astype(np.int64), minlength=len(STATUS_NAMES))
         return {STATUS_NAMES[i]: int(c) for i, c in enumerate(counts) if c}
 
@@ -978,7 +981,8 @@ class SweepResult:
             input_columns=self._input_columns,
             outputs=self.outputs,
             data=self._data,
-            info=self.info,
+            # The sweep's status counts are of every row, not of this selection's.
+            info={**self.info, "status_counts": None},
             swept=self.swept,
         )
         out._row_mask = rows
@@ -1695,6 +1699,7 @@ def sweep(
         "total_s": time.perf_counter() - t_start,
         "rows_per_s": n_total / run["run_s"] if run["run_s"] > 0 else float("inf"),
         "n_ode_rows": run["n_ode"],
+        "status_counts": run["status_counts"] if "status" in cols else None,
         "ode_chunk_size": ode_chunk,
         "dtype": str(plan.dtype),
         "out": None if out is None else str(out),
@@ -1728,6 +1733,8 @@ def _execute(
     input_cols = _input_columns(inputs)
     ode_kernels: dict = {}
     counters = {"n_ode": 0, "compile_s": 0.0}
+    # Counted per chunk, so that a sweep streamed to a file reports them without keeping the column.
+    status_counts = np.zeros(len(STATUS_NAMES), np.int64)
 
     def launch(job):
         ri, b = job
@@ -1766,6 +1773,10 @@ def _execute(
             del fut
             if plan.partition:
                 res = ode_rows(plan.rules[ri], x, res)
+            if "status" in res:
+                status_counts += np.bincount(
+                    res["status"].astype(np.int64), minlength=len(STATUS_NAMES)
+                )
             off = ri * n_in + start
             for k in kept:
                 data[k][off : off + n] = res[k]
@@ -1789,6 +1800,7 @@ def _execute(
         "data": data,
         "n_chunks": len(jobs),
         "n_ode": counters["n_ode"],
+        "status_counts": {STATUS_NAMES[i]: int(c) for i, c in enumerate(status_counts) if c},
         "compile_s": counters["compile_s"],
         "run_s": time.perf_counter() - t0 - counters["compile_s"],
     }

@@ -340,3 +340,32 @@ def test_readme_solve_example_is_the_real_output(capsys):
         return np.allclose(a, b, rtol=1e-12, atol=1e-14)
 
     assert close(got, want)
+
+
+# --------------------------------------------------------------------------------------------------
+# Physically impossible outcomes and warnings, as the command reports them
+
+
+def test_solve_prints_an_impossible_outcome_and_exits_1(capsys):
+    # Ivanov's eta < 0 on the paper's rod: valid inputs, the bodies still approach afterwards.
+    argv = ["solve", "--C", "4,-3;-3,4", "--v-minus", "0.6,-1", "--mu", "1"]
+    assert main([*argv, "--rule", "ivanov", "--coef", "-0.5"]) == 1
+    out, err = capsys.readouterr()
+    sol = json.loads(out)
+    assert sol["status"] == "still_approaching" and sol["v_plus"][1] < 0
+    assert err.startswith("jaximpact solve: still_approaching:") and err.count("\n") == 1
+
+
+def test_warnings_are_one_line_naming_the_command(tmp_path, capsys):
+    path = tmp_path / "percent.csv"
+    path.write_text(
+        "# setup: radius_m=0.0025, density_kg_m3=4000\n"
+        "angle_deg,speed_m_s,quantity,value\n"
+        "45,3.9,tangential_cor,85\n55,3.9,tangential_cor,88\n65,3.9,tangential_cor,93\n"
+    )
+    main(["fit", str(path), "--rule", "newton"])
+    err = capsys.readouterr().err
+    lines = [x for x in err.splitlines() if "warning" in x]
+    assert lines and all(x.startswith("jaximpact fit: warning: ") for x in lines), err
+    assert any("look like percentages" in x for x in lines)
+    assert "warnings.warn" not in err and ".py:" not in err

@@ -161,7 +161,7 @@ def test_chunk_size_from_budget():
     assert res.info["measured_chunk_bytes"] < res.info["memory_budget_bytes"]
 
 
-def test_bad_rows_get_statuses_and_good_rows_their_values(base):
+def test_bad_rows_get_statuses_and_good_rows_their_values(base, tmp_path):
     good = {k: base[k][[3, 20, 33]] for k in ("angle_deg", "speed_m_s", "mu")}
     table = {
         "angle_deg": [good["angle_deg"][0], 30.0, good["angle_deg"][1], 45.0, good["angle_deg"][2]],
@@ -187,6 +187,14 @@ def test_bad_rows_get_statuses_and_good_rows_their_values(base):
     assert res.status_counts() == {"successful": 3, "nonfinite_input": 1, "negative_mu": 1}
     for k in base.outputs:
         np.testing.assert_array_equal(res[k][[0, 2, 4]], base[k][[3, 20, 33]], err_msg=k)
+    # Streamed to a file with nothing kept in memory, the counts are still there (counted per
+    # chunk); a selection does not claim the whole sweep's counts as its own.
+    streamed = sweep(
+        "sphere", table=table, coef=0.8, rules="ivanov", chunk_size=CHUNK, out=tmp_path / "s.csv"
+    )
+    assert tuple(streamed.outputs) == ()
+    assert streamed.status_counts() == res.status_counts()
+    assert res.select(rule="ivanov").status_counts() == res.status_counts()
 
 
 def test_no_impact_invalid_input_and_coefficient_range_rows():
