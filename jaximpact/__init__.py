@@ -20,6 +20,18 @@ from ._bodies import (
     sphere_on_plane as sphere_on_plane,
     two_spheres as two_spheres,
 )
+from ._compliance import (
+    COMPLIANT_STATUS_NAMES as COMPLIANT_STATUS_NAMES,
+    AbstractCompliance as AbstractCompliance,
+    CompliantSolution as CompliantSolution,
+    CompliantStatus as CompliantStatus,
+    HertzMindlin as HertzMindlin,
+    LinearSpring as LinearSpring,
+    compliant_sphere_rebound as compliant_sphere_rebound,
+    default_compliant_tolerances as default_compliant_tolerances,
+    mindlin_ratio as mindlin_ratio,
+    solve_compliant as solve_compliant,
+)
 from ._data import (
     DATASETS as DATASETS,
     QUANTITIES as QUANTITIES,

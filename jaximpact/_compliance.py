@@ -19,11 +19,15 @@ with `delta` the approach and `xi` the tangential elongation of the contact spri
   and the unloading work is exactly `eta*^2` times the loading work: Stronge's energetic coefficient
   (4.3) for the normal force alone. `eta* = 1` is elastic. The contact ends when `F_n = 0`
   (`delta = delta_p`).
-- Tangential stiffness (Mindlin): `k_t = kappa dF_n/d delta` of the loading branch at the current
-  approach, `kappa = k_t / k_n'` the stiffness ratio. For Hertz-Mindlin `k_t = 8 G* a`,
-  `k_n' = 2 E* a`, `a = sqrt(R delta)`, so `kappa = 4 G* / E*` (`2 (1 - nu) / (2 - nu)` for a sphere on
-  a rigid plane or on a plane of its own material) and `k_t ~ sqrt(delta)`; for the linear spring
-  `k_t = kappa k` is constant.
+- Tangential stiffness (Mindlin): `k_t = kappa dF_n/d delta` of the current branch, `kappa = k_t / k_n'`
+  the stiffness ratio. For Hertz-Mindlin `k_t = 8 G* a`, `k_n' = 2 E* a`, `a = sqrt(R delta)`, so
+  `kappa = 4 G* / E*` (`2 (1 - nu) / (2 - nu)` for a sphere on a rigid plane or on a plane of its own
+  material) and `k_t ~ sqrt(delta)` on loading, `~ sqrt(delta - delta_p)` on unloading (the contact
+  radius of the unloading Hertz law); for the linear spring `k_t = kappa k` on loading and
+  `kappa k / eta*^2` on unloading, constant on each (both laws coincide with the elastic ones for
+  `eta* = 1`). Taking the branch's own slope keeps `mu F_n / k_t = mu (delta - offset) / (kappa m)`
+  linear on both branches: the tangential spring unloads with the normal one and nothing is stiff
+  at the separation.
 - Coulomb limit: `|F_t| <= mu F_n`. Where the spring would exceed it, the elongation is cut back to
   the limit (slip, with `F_t = mu F_n e`, `e` the spring's direction, which follows the sliding
   velocity); it sticks again when the spring's force would fall back below the limit.
@@ -35,19 +39,22 @@ the stored force shrinks with the contact), the simplified Mindlin-Deresiewicz t
 codes for oblique impacts. The reason is energy: the elastic energy of the spring is
 `U_t = |F_t|^2 / (2 k_t)`; the purely incremental law creates energy on unloading
 (`dU_t/dt = -F_t . V_tau + |F_t|^2 |dk_t/dt| / (2 k_t^2)` there), the total law `F_t = -k_t xi` creates it
-on loading, and this combination never does (both extra terms are `<= 0`). With a constant `k_t`
-(the linear spring) the three laws coincide.
+on loading, and this combination never does (both extra terms are `<= 0`). At the maximum approach
+the force is carried over unchanged (`xi = -F_t / k_t` with the unloading `k_t`, stiffer by
+`1 / eta*^2`, so `U_t` drops there: dissipation, never creation). With a constant `k_t` (the linear
+spring within a branch) the three laws coincide.
 
 **Initial stick or slip.** At first touch both `F_t` and `mu F_n` vanish; their ratio is
-`kappa |V_tau-| / (mu |V_n-|)` to leading order for both laws of force (Maw, Barber and Fawcett's
-criterion): the contact starts in stick where that ratio is below 1, in slip otherwise.
+`kappa |V_tau-| / (mu |V_n-|)` to leading order for both laws of force: the contact starts in stick
+where that ratio is below 1, in slip otherwise.
 
 **Scaling: what the outcome depends on.** With the velocity scale `U = |V_n-|`, the impulse scale
 `P = (m + 1) U / (2 C_nn)`, the approach scale `delta* = ((m + 1) U^2 / (2 k C_nn))^(1/(m + 1))` (the
 maximum approach of the frictionless elastic normal impact) and the time scale `delta* / U`, the
 equations become
 
-    di/ds = (f_t, f_n),  v = v- + c i,  c = (m + 1) C / (2 C_nn),  f_n = d^m,  f_t = -kappa d^m x ...
+    di/ds = (f_t, f_n),  v = v- + c i,  c = (m + 1) C / (2 C_nn),  f_n = d^m (loading),
+    k_t / k = kappa m d^(m - 1),  v_n- = -1,
 
 free of `k` (Young's modulus, the radius) and of the speed. So `I / P` and `V+ / U` depend only on the
 shape of the force law (`m`), the stiffness ratio `kappa`, `mu`, `eta*`, the mass distribution
@@ -59,7 +66,16 @@ at the first of two events (its stick/slip transition, or the end of loading / t
 phases are chained by `lax.scan` over at most `max_phases` phases. No vector field has a sign or norm
 switch in it. The first phase starts at `s0 = 1e-5` (in units of the time scale) from the leading-order
 state there (relative error `O(s0)` on an impulse of `O(s0^(m+1))`), because at `s = 0` the stick/slip
-conditions are `0 / 0`.
+conditions are `0 / 0`. Each event's state is re-stepped from the start of its last step and moved
+onto the condition's root by one Newton step (`_polish`, as the rigid slip phase does). In a 3-D slip
+phase the spring's direction relaxes towards the sliding direction over the length `mu F_n / k_t`,
+which is floored at `1e-6 delta*` (the only departure from the equations above; it acts only where the
+force is ~1e-9 of its peak, and moves the impulse by far less than rtol).
+
+**Accuracy** (float64, default `rtol = 1e-10`): the impulse agrees with an independent scipy DOP853
+integration of the same equations in dimensional units at rtol 1e-12 to 3.7e-10 relative, planar and
+3-D (`tests/test_compliance.py`). Gradients converge more slowly than values (`k_t ~ sqrt(delta)` has
+an infinite derivative at first touch and at the separation): about 1e-5 relative at the default rtol.
 """
 
 from __future__ import annotations
@@ -294,7 +310,7 @@ class CompliantStatus(eqx.Enumeration):
     solver_failed = "a phase's integration failed (diffrax reported an error)"
 
 
-STATUS_NAMES: tuple[str, ...] = (
+COMPLIANT_STATUS_NAMES: tuple[str, ...] = (
     "successful",
     "no_impact",
     "invalid_input",
