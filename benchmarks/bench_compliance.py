@@ -90,7 +90,8 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
     rate_sc = 1.0 / dt
     # how far the rigid model is from the compliant one on these rows (tangential COR)
     tc, tr = np.asarray(tcor_c), np.asarray(tcor_r)
-    fin = np.isfinite(tc) & np.isfinite(tr)
+    # (away from head-on incidence, where v_t- -> 0 makes the ratio meaningless)
+    fin = np.isfinite(tc) & np.isfinite(tr) & (angle >= 10.0)
     res = {
         "name": NAME,
         "dtype": "float64",
@@ -107,7 +108,9 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
         },
         "speedup_vs_scipy": rate_c / rate_sc,
         "rigid_over_compliant": rate_r / rate_c,
-        "max_abs_diff_tangential_cor_rigid_vs_compliant": float(np.max(np.abs(tc - tr)[fin])),
+        "max_abs_diff_tangential_cor_rigid_vs_compliant_above_10_deg": float(
+            np.max(np.abs(tc - tr)[fin])
+        ),
     }
     log(
         f"compliance: jaximpact {rate_c:.3g}/s (compile {t_c['compile_s']:.1f} s), rigid closed form "

@@ -73,7 +73,7 @@ which is floored at `1e-6 delta*` (the only departure from the equations above; 
 force is ~1e-9 of its peak, and moves the impulse by far less than rtol).
 
 **Accuracy** (float64, default `rtol = 1e-10`): the impulse agrees with an independent scipy DOP853
-integration of the same equations in dimensional units at rtol 1e-12 to 3.7e-10 relative, planar and
+integration of the same equations in dimensional units at rtol 1e-12 to 4.6e-10 relative, planar and
 3-D (`tests/test_compliance.py`). Gradients converge more slowly than values (`k_t ~ sqrt(delta)` has
 an infinite derivative at first touch and at the separation): about 1e-5 relative at the default rtol.
 """
@@ -689,7 +689,7 @@ def solve_compliant(
     - `compliance`: a [`jaximpact.HertzMindlin`][] or [`jaximpact.LinearSpring`][].
     - `rule`: `jaximpact.Stronge(eta)`, `eta` in `(0, 1]`; the other rules are refused.
     - `rtol`, `atol`: the integration tolerances (dimensionless; default
-      [`jaximpact.default_compliant_tolerances`][]); `solver`: diffrax solver (default Tsit5); `max_steps` per phase; `max_phases`: the most stick/slip/loading
+      [`jaximpact.default_compliant_tolerances`][]); `solver`: diffrax solver (default Dopri5); `max_steps` per phase; `max_phases`: the most stick/slip/loading
       phases (static: the length of the scan); `adjoint`: diffrax adjoint (default
       `RecursiveCheckpointAdjoint`).
     - `throw`: raise on invalid inputs and failed solves (`False`: report them in `status`).
@@ -756,10 +756,11 @@ def _solve_arrays(
             raise ValueError(f"{name} must be a scalar (use jax.vmap for batches); got {x.shape}")
     tols = default_compliant_tolerances(dtype)
     opts = _Options(
-        # Tsit5 in both dtypes: against Dopri8 at rtol 1e-10 it takes 2-3x the steps but compiles in
-        # half the time, and its accuracy against scipy is the same (100 rtol; the Hertz force's
-        # d^(3/2) at first touch and at separation limits both)
-        solver=dfx.Tsit5() if solver is None else solver,
+        # Dopri5 in both dtypes: against Dopri8 at rtol 1e-10 it takes 2-3x the steps, but compiles
+        # in half the time and ran 1e4 vmapped sphere rebounds 1.6x faster (5.6e3/s against 3.6e3/s;
+        # Tsit5 4.0e3/s), at the same accuracy against scipy (4.6e-10 relative at most: the Hertz
+        # force's d^(3/2) at first touch and at the separation limits every order)
+        solver=dfx.Dopri5() if solver is None else solver,
         rtol=jnp.asarray(tols["rtol"] if rtol is None else rtol, dtype),
         atol=jnp.asarray(tols["atol"] if atol is None else atol, dtype),
         max_steps=max_steps,

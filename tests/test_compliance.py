@@ -285,7 +285,7 @@ def test_against_scipy_planar(exponent):
     for r in range(N):
         I_ref, V_ref, n_ref = reference(SPHERE, v[r], mu[r], kappa[r], eta[r], exponent)
         I = np.asarray(sol.impulse[r])
-        # relative to the impulse: 1000 rtol (measured: the README's numbers)
+        # relative to the impulse: 10 rtol (measured: at most 4.6e-10, 4.6 rtol, with Dopri5)
         assert_close(I, I_ref, 10 * RTOL64 * np.linalg.norm(I_ref))
         assert int(sol.num_transitions[r]) == n_ref
         reversed_ += int(np.sign(V_ref[0]) == -np.sign(v[r, 0]))
