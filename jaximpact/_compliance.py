@@ -157,8 +157,9 @@ class HertzMindlin(AbstractCompliance):
 
     The plane is rigid unless its properties are given. For an elastic plane of a different material
     pass its Poisson ratio and both Young's moduli (only their ratio matters); a plane Poisson ratio
-    alone means a plane of the sphere's Young's modulus, a plane modulus alone a plane of the sphere's
-    Poisson ratio. Build it from a known ratio with [`jaximpact.HertzMindlin.from_stiffness_ratio`][].
+    alone means a plane of the sphere's Young's modulus, and both moduli without a plane Poisson ratio
+    a plane of the sphere's Poisson ratio (the moduli go in pairs: one alone is refused for an
+    elastic plane, and ignored for a rigid one). Build it from a known ratio with [`jaximpact.HertzMindlin.from_stiffness_ratio`][].
 
     **Arguments:**
 
