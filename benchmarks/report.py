@@ -715,7 +715,7 @@ def _sec_batch_tail(R, figs):
         ]
         lines += [
             "Where the slow rows are (largest batch): steps against the distance of `|K^-1 c| / mu` from 1, the "
-            "boundary between stick and resumed slip (NOTES trap 2). The slowest rows: "
+            "boundary between stick and resumed slip (docs/PAPER_NOTES.md, trap 2). The slowest rows: "
             + ", ".join(
                 f"row {x['row']} {x['steps']} steps (`|K^-1 c|/mu` = {x['kinv_c_over_mu']:.4f})"
                 for x in sr["slowest"][:6]

@@ -85,7 +85,7 @@ def blocks(C: Mat) -> Blocks:
 
 
 def stick_possible(bl: Blocks, mu: Scalar) -> Bool[Array, ""]:
-    """Friction can hold the contact on the line of no slip iff `|K^-1 c| <= mu` (NOTES trap 2).
+    """Friction can hold the contact on the line of no slip iff `|K^-1 c| <= mu` (docs/PAPER_NOTES.md, trap 2).
 
     Equality counts as stick; a relative allowance of a few ulps keeps the decision from flickering on
     rounding when the data sit exactly on the boundary.
@@ -96,7 +96,7 @@ def stick_possible(bl: Blocks, mu: Scalar) -> Bool[Array, ""]:
 
 
 def _resume_lambda_2d(K: TanMat, c: TanVec, mu: Scalar, iters: int = 40) -> Scalar:
-    """The unique `lambda > 0` with `|(lambda E + mu K)^-1 c| = 1` (NOTES trap 3), for a 2x2 `K`.
+    """The unique `lambda > 0` with `|(lambda E + mu K)^-1 c| = 1` (docs/PAPER_NOTES.md, trap 3), for a 2x2 `K`.
 
     `g(lambda) = 1 / |x(lambda)| - 1`, `x = (lambda E + mu K)^-1 c`, is increasing and concave in
     `lambda` (the secular function of trust-region methods), so Newton's method started to the left of
@@ -140,7 +140,7 @@ def resume_direction(bl: Blocks, mu: Scalar, possible: Bool[Array, ""]) -> TanVe
     `theta0` is the unit vector with `(C (n - mu theta0))_tau = lambda theta0`, `lambda > 0`: then
     `d theta / dp = 0` and `d |V_tau| / dp = lambda > 0`. Writing the condition as
     `(lambda E + mu K) theta0 = c` gives `theta0 = (lambda E + mu K)^-1 c` with `|theta0| = 1`, which
-    has exactly one root `lambda > 0`, and it exists exactly when `|K^-1 c| > mu` (NOTES trap 3). In 2-D
+    has exactly one root `lambda > 0`, and it exists exactly when `|K^-1 c| > mu` (docs/PAPER_NOTES.md, trap 3). In 2-D
     this is slip reversal, `theta0 = sign(c)`. Where stick is possible the value is unused and computed
     on safe stand-in data so that no NaN reaches a gradient.
     """
@@ -273,7 +273,7 @@ def find_anchored_end(
     `which = "W"` (Stronge, anchor `I1`, `F = W`, `F' = V_n`) or `"E"` (Ivanov, anchor `I0`, `F = E`,
     `F' = Z`). The end is where `F = (1 - eta^2) F(anchor)`; on the anchor's own phase
     `F - F(anchor) = F'' (p - p_anchor)^2 / 2`, so the end is `p_anchor + eta sqrt(-2 F(anchor) / F'')`,
-    linear in `eta` (no double root at `eta = 0`, NOTES trap 8). A negative `eta` (Ivanov only) ends
+    linear in `eta` (no double root at `eta = 0`, docs/PAPER_NOTES.md, trap 8). A negative `eta` (Ivanov only) ends
     before the anchor.
     """
     if which == "W":

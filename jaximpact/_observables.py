@@ -11,7 +11,7 @@ Because `C` is isotropic tangentially and uncoupled from the normal, the slip di
 a plane never turns: every sphere impact is solved in closed form. With spin only about `y` (topspin or
 backspin, the usual case and the data's) the scene is planar and uses the 2x2 closed form.
 
-The measured quantities, as in `shared/data/README.md`:
+The measured quantities, as the data files define them (`jaximpact/_data.py`):
 
 - `normal_cor`: `-v_n+ / v_n-` of the centre;
 - `tangential_cor`: `v_t+ / v_t-` of the centre (the component along the initial tangential velocity;

@@ -69,14 +69,14 @@ def test_planar_slip_reversal():
 def test_planar_slip_reversal_theta0_is_not_the_previous_direction():
     C = jnp.array([[1.0, 0.8], [0.8, 1.0]])
     sol = ji.solve(C, jnp.array([0.0, -1.0]), mu=0.3, rule=ji.Newton(0.5))
-    # no initial slip: slip starts along theta0 = sign(c) = +1 (NOTES trap 4)
+    # no initial slip: slip starts along theta0 = sign(c) = +1 (docs/PAPER_NOTES.md, trap 4)
     assert float(sol.v_plus[0]) > 0
     assert float(sol.p_stick) == 0.0
 
 
 @pytest.mark.parametrize("rule_cls", [ji.Newton, ji.Poisson, ji.Stronge])
 def test_constant_direction_kappa_e_eta_star_coincide(rule_cls):
-    # Section 3.1 / NOTES trap 9: with a constant slip direction kappa = e = eta*; eta differs.
+    # Section 3.1 / docs/PAPER_NOTES.md, trap 9: with a constant slip direction kappa = e = eta*; eta differs.
     C = jnp.array([[3.5, 0.0], [0.0, 1.0]])  # a solid sphere on a plane, per unit mass
     v = jnp.array([2.0, -1.0])
     sol = ji.solve(C, v, mu=0.1, rule=rule_cls(0.7))
@@ -114,7 +114,7 @@ def test_ivanov_reduces_to_4_8_for_constant_direction():
     ],
 )
 def test_zero_coefficient_ends_at_the_anchor(rule, anchor):
-    # NOTES trap 8: the target is touched, not crossed
+    # docs/PAPER_NOTES.md, trap 8: the target is touched, not crossed
     for C, v, mu in [
         (jnp.array([[4.0, -3.0], [-3.0, 4.0]]), jnp.array([0.6, -1.0]), 1.0),
         (jnp.array([[2.0, 0.4], [0.4, 1.0]]), jnp.array([3.0, -1.0]), 0.2),
@@ -124,7 +124,7 @@ def test_zero_coefficient_ends_at_the_anchor(rule, anchor):
 
 
 def test_energy_minimum_beyond_end_gives_negative_eta():
-    # NOTES trap 7: grazing slip, Newton ends long before I0: the outcome's eta is negative
+    # docs/PAPER_NOTES.md, trap 7: grazing slip, Newton ends long before I0: the outcome's eta is negative
     C = jnp.array([[2.0, 0.4], [0.4, 1.0]])
     v = jnp.array([3.0, -0.05])
     sol = ji.solve(C, v, mu=0.2, rule=ji.Newton(0.5))

@@ -1,6 +1,6 @@
 """`jaximpact.sphere_rebound`: the measured quantities of a sphere rebounding from a fixed plane.
 
-Definitions as in `shared/data/README.md`; cross-checked against the scene machinery
+Definitions as the data files give them (`jaximpact/_data.py`); cross-checked against the scene machinery
 (`sphere_on_plane` + `solve` + `Scene.bodies_after`); jit and vmap over rows; the paper's section 5:
 (5.1) for Newton's coefficient under Ivanov's rule, (5.2) for the loss under Poisson's, and the
 Vinogradov numbers.
@@ -297,7 +297,7 @@ def test_ivanov_loss_relation():
 
 
 def test_vinogradov_numbers():
-    # Section 5: mu = 0.12, loss 0.53, 0.32, 0.07 at 0, 45, 75 degrees (NOTES: exact values).
+    # Section 5: mu = 0.12, loss 0.53, 0.32, 0.07 at 0, 45, 75 degrees (docs/PAPER_NOTES.md: exact values).
     mu = 0.12
     for angle, zeta, kappa, eta in (
         (0.0, 0.53, 0.685565, 0.685565),
