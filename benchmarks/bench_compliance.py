@@ -33,6 +33,8 @@ def _reference():
 
 
 def run(mode: Mode, info: dict, shared: dict) -> dict:
+    if mode.smoke:  # its compilation alone would be a minute of the test suite's smoke run
+        return {"name": NAME, "skipped": "not run in smoke mode"}
     import jax
     import jax.numpy as jnp
 

@@ -1035,6 +1035,55 @@ def _sec_sweep(R):
     return "\n".join(lines)
 
 
+def _sec_compliance(R):
+    c = R.get("compliance")
+    if not c:
+        return ""
+    lines = ["## The compliant contact (`bench_compliance.py`)", ""]
+    if "error" in c:
+        return "\n".join(lines) + _err(c)
+    if "skipped" in c:
+        return "\n".join(lines + [f"Skipped: {c['skipped']}.", ""])
+    comp, rigid, sc = (
+        c["jaximpact_compliant"],
+        c["jaximpact_rigid_closed_form"],
+        c["scipy_dop853_loop"],
+    )
+    ok = c["speedup_vs_scipy"] >= 100
+    lines += [
+        f"{c['n']:,} sphere rebounds ({c['compliance']}, random angle, speed, `mu`, `eta*` and "
+        f"spin), {c['dtype']}, one `jit(vmap(...))`; the same model integrated by scipy's DOP853 "
+        f"(rtol {sc['rtol']:g}) in a Python loop over {c['n_scipy']} of the rows, which agree with "
+        f"jaximpact's to {sc['max_rel_diff_v_plus']:.1e} relative on `V+`; and the rigid closed "
+        "form (`sphere_rebound`, Stronge's rule) on the same rows.",
+        "",
+        _table(
+            ["path", "impacts/s", "compile s"],
+            [
+                [
+                    "compliant (`compliant_sphere_rebound`)",
+                    _rate(comp["impacts_per_s"]),
+                    f"{comp['compile_s']:.1f}",
+                ],
+                [
+                    "rigid closed form (`sphere_rebound`)",
+                    _rate(rigid["impacts_per_s"]),
+                    f"{rigid['compile_s']:.1f}",
+                ],
+                ["scipy loop of the compliant model", _rate(sc["impacts_per_s"]), "-"],
+            ],
+        ),
+        "",
+        f"The compliant path runs at **{c['speedup_vs_scipy']:.0f}x the scipy loop** (target "
+        f"100x: {'met' if ok else '**missed**'}) and {c['rigid_over_compliant']:.0f}x slower than "
+        "the rigid closed form, which it replaces only where a scene asks for compliance. Above 10 "
+        "degrees the two models' tangential CORs differ by up to "
+        f"{c['max_abs_diff_tangential_cor_rigid_vs_compliant_above_10_deg']:.3f} on these rows.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
 def _sec_cli_cache(R):
     cc = R.get("cli_cache")
     if not cc:
@@ -1500,6 +1549,7 @@ def write(out: Path):
         _sec_baselines(R),
         _sec_sweep(R),
         _sec_cli_cache(R),
+        _sec_compliance(R),
         _sec_gpu(out, figs_gpu),
         _sec_history(out),
     ]

@@ -37,6 +37,7 @@ BENCHES = (
     "gradients",
     "sweep",
     "cli_cache",
+    "compliance",
 )
 # Left out of --quick (its 5-minute budget): about a minute of fresh `jaximpact` processes. Run it with
 # `--only cli_cache`, in a full run, or on its own: `python benchmarks/bench_cli_cache.py`.
