@@ -19,11 +19,12 @@ from ._closed_form import (
     turn_rate,
 )
 from ._restitution import RULE_KINDS, AbstractRule, RuleSpec, _is_concrete, rule_spec
+from ._slip_angle import AngleOptions, angle_path
 from ._slip_ode import OdeOptions, ode_path
 from ._solution import Coefficients, Solution, Status
 
 _KVAERNO5 = dfx.Kvaerno5()
-PathChoice = Literal["auto", "closed_form", "ode"]
+PathChoice = Literal["auto", "closed_form", "ode", "angle"]
 
 
 def default_tolerances(dtype) -> dict[str, float]:
@@ -221,7 +222,9 @@ def solve(
         (`cond(C) > 1e5`: the slip phase is then stiff); `None` never switches.
     - `path`: `"auto"` (cheapest exact path), `"closed_form"` (treat the slip direction as fixed: exact
         only where it cannot turn), or `"ode"` (integrate every slip phase, planar ones included: for
-        checking the closed forms and timing them against the integrator).
+        checking the closed forms and timing them against the integrator), or `"angle"` (as `"auto"`,
+        but a turning 3-D slip phase is solved loop-free by quadratures in the slip angle,
+        `_slip_angle`; the rows it flags as hard are integrated as with `"auto"`).
     - `adjoint`: the diffrax adjoint (default `RecursiveCheckpointAdjoint`, reverse mode); pass
         `diffrax.ForwardMode()` to use `jax.jvp`/`jax.jacfwd` through an integrated path.
     - `throw`: raise on bad input or solver failure (eagerly with a `ValueError` when the inputs are
@@ -265,8 +268,8 @@ def solve(
         raise ValueError(
             "the rule's coefficient must be a scalar per contact (use jax.vmap for a batch)"
         )
-    if path not in ("auto", "closed_form", "ode"):
-        raise ValueError(f"path must be 'auto', 'closed_form' or 'ode'; got {path!r}")
+    if path not in ("auto", "closed_form", "ode", "angle"):
+        raise ValueError(f"path must be 'auto', 'closed_form', 'ode' or 'angle'; got {path!r}")
     opts = ode_options(
         dtype,
         rtol=rtol,
@@ -389,21 +392,48 @@ def _solve_path(C, v, mu, rule, opts, choice, opts_stiff, stiff_mode):
     # need ~cond(C) steps. Above STIFF_CONDITION the implicit `stiff_solver` takes over. With concrete
     # data only the branch needed is built; traced (jit, vmap) both are, each zero-length on the rows
     # that do not need it.
+    pick = lambda c, a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(c, x, y), a, b)  # noqa: E731
+    angle = None
+    if choice == "angle":
+        # The loop-free solve on every turning row (the others get a safe turning stand-in, so that
+        # nothing they compute is NaN); the rows it flags as hard are integrated below. Under vmap the
+        # integration still runs over the whole batch (inactive rows take no steps, but each loop
+        # iteration costs every row): gathering the hard rows into a small padded batch would avoid
+        # that.
+        C_safe = jnp.eye(3, dtype=C.dtype).at[0, 2].set(0.3).at[2, 0].set(0.3).at[0, 1].set(0.2)
+        C_safe = C_safe.at[1, 0].set(0.2)
+        v_safe = jnp.asarray([1.0, 0.3, -1.0], C.dtype)
+        res = angle_path(
+            jnp.where(use, C3, C_safe),
+            jnp.where(use, v3, v_safe),
+            jnp.where(use, mu, 0.5),
+            rule,
+            AngleOptions(),
+        )
+        angle = res.path
+        hard = res.hard
+        ode_rows = use & hard
+    else:
+        ode_rows = use
     if stiff_mode != "both":
         o = opts_stiff if stiff_mode == "stiff" else opts
-        op, steps, failed = ode_path(C3, v3, mu, rule, o, active=use)
+        op, steps, failed = ode_path(C3, v3, mu, rule, o, active=ode_rows)
     else:
         eig = jnp.linalg.eigvalsh(jax.lax.stop_gradient(C))
         stiff = eig[-1] > STIFF_CONDITION * jnp.abs(eig[0])
-        op1, steps1, failed1 = ode_path(C3, v3, mu, rule, opts, active=use & ~stiff)
-        op2, steps2, failed2 = ode_path(C3, v3, mu, rule, opts_stiff, active=use & stiff)
+        op1, steps1, failed1 = ode_path(C3, v3, mu, rule, opts, active=ode_rows & ~stiff)
+        op2, steps2, failed2 = ode_path(C3, v3, mu, rule, opts_stiff, active=ode_rows & stiff)
         op = jax.tree_util.tree_map(lambda a, b: jnp.where(stiff, b, a), op1, op2)
         steps = jnp.where(stiff, steps2, steps1)
         failed = jnp.where(stiff, failed2, failed1)
+    if angle is not None:
+        op = pick(ode_rows, op, angle)
+        steps = jnp.where(ode_rows, steps, 0)
+        failed = jnp.where(ode_rows, failed, 0)
+        return pick(use, op, cf), steps, failed, ode_rows
     if dim == 2:
         op = _project_planar(op)
-    pick = lambda a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(use, x, y), a, b)  # noqa: E731
-    return pick(op, cf), jnp.where(use, steps, 0), jnp.where(use, failed, 0), use
+    return pick(use, op, cf), jnp.where(use, steps, 0), jnp.where(use, failed, 0), use
 
 
 def _embed_planar(C, v):

@@ -1,0 +1,355 @@
+"""The loop-free slip-angle solve of the turning 3-D slip phase (`_slip_angle.angle_path`) against the
+independent scipy reference (`helpers.reference_solve`, DOP853 in p = I_n at rtol 1e-13) and against the
+integrated path (`path="ode"`, itself checked to 1e-10 in test_slip_ode), on random turning contacts,
+contacts near the stick boundary (`|q| / mu - 1` from +-1e-9 to +-1e-3, `q = A^-1 b`), near the `mu` where
+the number of invariant directions changes, and the hard cases; its gradients against finite
+differences; float32 against float64.
+
+The stated accuracy is 10 x 1e-9 relative to `|I|` (and `|V-|^2 |I|` for energies) on the rows it does
+not flag as hard; the flagged rows go to the integrator (`solve(..., path="angle")`).
+
+Every batch here has `BATCH` rows (padded), so that each compiled program serves every test."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import ReferenceTooSlow, random_approach, random_spd, reference_solve
+from test_slip_ode import KIND, RULES, _cases
+
+import jaximpact as ji
+from jaximpact._restitution import RuleSpec
+from jaximpact._slip_angle import AngleOptions, angle_path
+from jaximpact._solve import _assemble
+
+TOL = 1e-8  # 10 x 1e-9
+BATCH = 64
+FIELDS = ("impulse", "p_compression", "p_min_energy", "p_end", "normal_work", "energy_change")
+
+
+def _one(C, v, mu, kind, k, opts):
+    res = angle_path(C, v, mu, RuleSpec(kind, k), opts)
+    return _assemble(C, v, mu, res.path, 0, True), res.hard
+
+
+@functools.cache
+def _compiled(grad=False):
+    if not grad:
+        return jax.jit(jax.vmap(_one, in_axes=(0, 0, 0, 0, 0, None)))
+
+    def energy(C, v, mu, kind, k, opts):
+        sol, _ = _one(C, v, mu, kind, k, opts)
+        return sol.p_end + sol.energy_change
+
+    return jax.jit(jax.vmap(jax.grad(energy, argnums=(0, 1, 2, 4)), in_axes=(0, 0, 0, 0, 0, None)))
+
+
+def _pad(*arrays):
+    n = len(arrays[0])
+    assert n <= BATCH
+    idx = np.arange(BATCH) % n
+    return [np.asarray(a)[idx] for a in arrays], n
+
+
+def _angle(cases, dtype=jnp.float64, opts=None):
+    opts = AngleOptions() if opts is None else opts
+    (Cs, vs, mus, kinds, coefs), n = _pad(
+        np.stack([c[0] for c in cases]),
+        np.stack([c[1] for c in cases]),
+        np.array([c[2] for c in cases]),
+        np.array([KIND[c[3]] for c in cases]),
+        np.array([c[4] for c in cases]),
+    )
+    sol, hard = _compiled()(
+        jnp.asarray(Cs, dtype),
+        jnp.asarray(vs, dtype),
+        jnp.asarray(mus, dtype),
+        jnp.asarray(kinds),
+        jnp.asarray(coefs, dtype),
+        opts,
+    )
+    sol = jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], sol)
+    return sol, np.asarray(hard)[:n]
+
+
+@functools.cache
+def _ode_batch():
+    def one(C, v, mu, kind, k):
+        return ji.solve(C, v, mu=mu, rule=ji.RuleSpec(kind, k), throw=False, stiff_solver=None)
+
+    return jax.jit(jax.vmap(one))
+
+
+def _ode(cases):
+    (Cs, vs, mus, kinds, coefs), n = _pad(
+        np.stack([c[0] for c in cases]),
+        np.stack([c[1] for c in cases]),
+        np.array([c[2] for c in cases]),
+        np.array([KIND[c[3]] for c in cases]),
+        np.array([c[4] for c in cases]),
+    )
+    sol = _ode_batch()(*(jnp.asarray(x) for x in (Cs, vs, mus, kinds, coefs)))
+    return jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], sol)
+
+
+def _errors(sol, ref, cases):
+    """Per row and field: the error relative to |I| (energies: |V-|^2 |I|)."""
+    out = {}
+    scale = np.linalg.norm(ref.impulse, axis=1)
+    vv = np.array([float(c[1] @ c[1]) for c in cases])
+    for f in FIELDS:
+        d = np.abs(np.asarray(getattr(sol, f)) - np.asarray(getattr(ref, f)))
+        d = d.reshape(len(cases), -1).max(axis=1)
+        s = scale * vv if f in ("normal_work", "energy_change") else scale
+        out[f] = d / s
+    return out
+
+
+def _turning_cases(n, seed, mu_lo=0.1, mu_hi=1.5):
+    rng = np.random.default_rng(seed)
+    names = list(KIND)
+    out = []
+    for i in range(n):
+        C = random_spd(rng)
+        v = random_approach(rng)
+        name = names[i % 4]
+        lo = -0.9 if name == "ivanov" else 0.05
+        out.append((C, v, float(rng.uniform(mu_lo, mu_hi)), name, float(rng.uniform(lo, 0.95))))
+    return out
+
+
+def test_against_the_independent_reference():
+    cases = _cases(30, seed=20261213)  # with a 92-degree swirl into stick and a 3-D resumption
+    sol, hard = _angle(cases)
+    assert hard.sum() <= 2, hard.sum()
+    checked = 0
+    worst = 0.0
+    for i, (C, v, mu, name, coef) in enumerate(cases):
+        if hard[i]:
+            continue
+        try:
+            ref = reference_solve(C, v, mu, name, coef, time_limit_s=20.0)
+        except (ValueError, ReferenceTooSlow):
+            continue
+        checked += 1
+        scale = np.linalg.norm(ref.impulse)
+        err = np.abs(sol.impulse[i] - ref.impulse).max() / scale
+        for field, r in (
+            ("p_compression", ref.p1),
+            ("p_min_energy", ref.p0),
+            ("p_end", ref.p_end),
+        ):
+            err = max(err, abs(float(getattr(sol, field)[i]) - r) / scale)
+        energy_scale = float(v @ v) * scale
+        err = max(err, abs(float(sol.energy_change[i]) - ref.energy_change) / energy_scale)
+        err = max(err, abs(float(sol.normal_work[i]) - ref.normal_work) / energy_scale)
+        if np.isfinite(ref.p_stick):
+            err = max(err, abs(float(sol.p_stick[i]) - ref.p_stick) / scale)
+        assert err <= TOL, (i, name, err)
+        worst = max(worst, err)
+    assert checked >= 0.9 * len(cases)
+
+
+def test_against_the_integrated_path_on_random_turning_contacts():
+    cases = _turning_cases(BATCH, seed=3)
+    sol, hard = _angle(cases)
+    ref = _ode(cases)
+    assert np.all(np.asarray(ref.used_ode))
+    assert hard.sum() <= 3, hard.sum()
+    for f, e in _errors(sol, ref, cases).items():
+        assert e[~hard].max() <= TOL, (f, e[~hard].max())
+    # the stick / resumption decision agrees
+    np.testing.assert_array_equal(np.isnan(sol.p_stick), np.isnan(ref.p_stick))
+    np.testing.assert_array_equal(sol.stuck, ref.stuck)
+
+
+def _stick_boundary_cases(seed):
+    """Contacts with `|q| / mu - 1 = eps`, `q = A^-1 b`, for eps from +-1e-9 to +-1e-3: where slip
+    decays at a vanishing rate along the attracting invariant direction (the batch tail of an
+    integration)."""
+    rng = np.random.default_rng(seed)
+    names = list(KIND)
+    out = []
+    eps = [s * 10.0**-k for k in range(3, 10) for s in (1, -1)]
+    for i, e in enumerate(eps * 3):
+        C = random_spd(rng)
+        q = np.linalg.solve(C[:2, :2], C[:2, 2])
+        mu = float(np.linalg.norm(q) / (1.0 + e))
+        out.append((C, random_approach(rng), mu, names[i % 4], 0.5))
+    return out
+
+
+def test_near_the_stick_boundary():
+    cases = _stick_boundary_cases(seed=17)
+    sol, hard = _angle(cases)
+    ref = _ode(cases)
+    assert hard.sum() <= 0.1 * len(cases), hard.sum()
+    for f, e in _errors(sol, ref, cases).items():
+        assert e[~hard].max() <= TOL, (f, e[~hard].max())
+
+
+def _ray_count(C, mu):
+    A, b = C[:2, :2], C[:2, 2]
+    phi = np.linspace(0, 2 * np.pi, 20001)[:-1]
+    c, s = np.cos(phi), np.sin(phi)
+    h = b[1] * c - b[0] * s - mu * ((A[1, 1] - A[0, 0]) * s * c + A[0, 1] * (c * c - s * s))
+    return int(np.sum(np.sign(h) != np.sign(np.roll(h, 1))))
+
+
+def _ray_threshold_cases(seed):
+    """Contacts with `mu` within 1e-6..1e-2 (relative) of a value where two invariant directions are
+    born or die (a double zero of `h`)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < 40:
+        C = random_spd(rng)
+        mus = np.geomspace(0.05, 3.0, 60)
+        counts = [_ray_count(C, m) for m in mus]
+        changes = [j for j in range(59) if counts[j] != counts[j + 1]]
+        if not changes:
+            continue
+        lo, hi = mus[changes[0]], mus[changes[0] + 1]
+        for _ in range(50):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if _ray_count(C, mid) == counts[changes[0]] else (lo, mid)
+        for d in (1e-2, -1e-2, 1e-4, -1e-4, 1e-6, -1e-6):
+            out.append((C, random_approach(rng), float(lo * (1 + d)), "poisson", 0.5))
+    return out[:40]
+
+
+def test_near_the_mu_where_the_number_of_rays_changes():
+    cases = _ray_threshold_cases(seed=5)
+    sol, hard = _angle(cases)
+    ref = _ode(cases)
+    errs = _errors(sol, ref, cases)
+    for f, e in errs.items():
+        assert e[~hard].max() <= TOL, (f, e[~hard].max())
+
+
+def test_unchanged_when_the_capture_angle_varies():
+    cases = _turning_cases(BATCH, seed=8)
+    base, hard = _angle(cases)
+    scale = np.linalg.norm(base.impulse, axis=1)
+    for cap in (1e-5, 1e-7):
+        other, hard2 = _angle(cases, opts=AngleOptions(capture=cap))
+        ok = ~(hard | hard2)
+        for f in ("impulse", "p_end"):
+            d = np.abs(np.asarray(getattr(other, f)) - np.asarray(getattr(base, f)))
+            d = d.reshape(len(cases), -1).max(axis=1) / scale
+            assert d[ok].max() <= 1e-10, (cap, f, d[ok].max())
+
+
+def test_energy_never_above_its_start():
+    cases = _turning_cases(BATCH, seed=9)
+    sol, hard = _angle(cases)
+    vv = np.array([float(c[1] @ c[1]) for c in cases])
+    dissipative = np.array([c[3] != "newton" for c in cases])
+    # the energy at the compression end and at its minimum, and after every dissipative rule
+    assert np.all(sol.energy_change[dissipative] <= 1e-12 * vv[dissipative])
+    E0 = sol.energy_change_integral  # the path integral of Z agrees with Kelvin's Delta T
+    assert np.all(np.abs(E0 - sol.energy_change) <= 1e-9 * vv)
+
+
+def test_gradients_match_finite_differences():
+    cases = _turning_cases(4, seed=12)
+    (Cs, vs, mus, kinds, coefs), n = _pad(
+        np.stack([c[0] for c in cases]),
+        np.stack([c[1] for c in cases]),
+        np.array([c[2] for c in cases]),
+        np.array([KIND[c[3]] for c in cases]),
+        np.array([c[4] for c in cases]),
+    )
+    args = [jnp.asarray(x) for x in (Cs, vs, mus, kinds, coefs)]
+    gC, gv, gmu, gk = (np.asarray(g) for g in _compiled(grad=True)(*args, AngleOptions()))
+    assert all(np.all(np.isfinite(g)) for g in (gC, gv, gmu, gk))
+
+    def value(Cs, vs, mus, coefs):
+        sol, _ = _compiled()(Cs, vs, mus, args[3], coefs, AngleOptions())
+        return np.asarray(sol.p_end + sol.energy_change)
+
+    h = 1e-6
+    for name, idx, g in (("mu", 2, gmu), ("coef", 4, gk)):
+        up = list(args)
+        dn = list(args)
+        up[idx] = args[idx] + h
+        dn[idx] = args[idx] - h
+        fd = (value(up[0], up[1], up[2], up[4]) - value(dn[0], dn[1], dn[2], dn[4])) / (2 * h)
+        np.testing.assert_allclose(g[:n], fd[:n], rtol=1e-5, atol=1e-6, err_msg=name)
+    for comp in range(3):
+        e = jnp.zeros(3).at[comp].set(h)
+        fd = (
+            value(args[0], args[1] + e, args[2], args[4])
+            - value(args[0], args[1] - e, args[2], args[4])
+        ) / (2 * h)
+        np.testing.assert_allclose(gv[:n, comp], fd[:n], rtol=1e-5, atol=1e-6)
+    E = jnp.zeros((3, 3)).at[0, 2].set(h).at[2, 0].set(h)
+    fd = (
+        value(args[0] + E, args[1], args[2], args[4])
+        - value(args[0] - E, args[1], args[2], args[4])
+    ) / (2 * h)
+    np.testing.assert_allclose(gC[:n, 0, 2] + gC[:n, 2, 0], fd[:n], rtol=1e-5, atol=1e-6)
+
+
+def test_forward_mode_works_with_the_defaults():
+    C, v, mu, name, k = _turning_cases(1, seed=12)[0]
+
+    def f(mu):
+        sol, _ = _one(
+            jnp.asarray(C), jnp.asarray(v), mu, KIND[name], jnp.asarray(k), AngleOptions()
+        )
+        return sol.p_end
+
+    primal, tangent = jax.jvp(f, (jnp.asarray(mu),), (jnp.ones(()),))
+    rev = jax.grad(f)(jnp.asarray(mu))
+    assert np.isfinite(float(tangent))
+    np.testing.assert_allclose(float(tangent), float(rev), rtol=1e-10)
+
+
+def test_float32():
+    # float32 against the float64 solve: measured 1e-5 relative to |I|
+    cases = _turning_cases(BATCH, seed=3)
+    s64, h64 = _angle(cases)
+    s32, h32 = _angle(cases, dtype=jnp.float32)
+    assert s32.impulse.dtype == np.float32
+    ok = ~(h64 | h32)
+    assert ok.mean() >= 0.9
+    scale = np.linalg.norm(s64.impulse, axis=1)
+    for f in ("impulse", "p_compression", "p_min_energy", "p_end"):
+        d = np.abs(np.asarray(getattr(s32, f), float) - np.asarray(getattr(s64, f)))
+        d = d.reshape(len(cases), -1).max(axis=1) / scale
+        assert d[ok].max() <= 1e-4, (f, d[ok].max())
+
+
+@pytest.mark.parametrize("name", ["turn_90", "resume"])
+def test_solve_with_path_angle_equals_the_integrated_path(name):
+    C, v, mu, rule_name, k = {"turn_90": _cases(0, 1)[0], "resume": _cases(0, 1)[1]}[name]
+    rule = RULES[rule_name](k)
+    a = ji.solve(C, v, mu=mu, rule=rule, path="angle")
+    b = ji.solve(C, v, mu=mu, rule=rule)
+    assert bool(a.ok) and bool(b.ok)
+    scale = float(np.linalg.norm(b.impulse))
+    np.testing.assert_allclose(a.impulse, b.impulse, rtol=0, atol=TOL * scale)
+    assert bool(a.stuck) == bool(b.stuck) and bool(a.reversed) == bool(b.reversed)
+
+
+def test_solve_with_path_angle_sends_hard_rows_to_the_integrator():
+    # near the mu where rays are born or die: the flagged rows are integrated, so every row agrees
+    cases = _ray_threshold_cases(seed=5)[:16]
+
+    def one(C, v, mu, kind, k):
+        return ji.solve(C, v, mu=mu, rule=ji.RuleSpec(kind, k), throw=False, path="angle")
+
+    Cs = jnp.asarray(np.stack([c[0] for c in cases]))
+    vs = jnp.asarray(np.stack([c[1] for c in cases]))
+    mus = jnp.asarray([c[2] for c in cases])
+    kinds = jnp.asarray([KIND[c[3]] for c in cases])
+    ks = jnp.asarray([c[4] for c in cases])
+    sol = jax.vmap(one)(Cs, vs, mus, kinds, ks)
+    ref = _ode(cases)
+    assert np.all(np.asarray(sol.ok))
+    scale = np.linalg.norm(ref.impulse, axis=1)
+    d = np.abs(np.asarray(sol.impulse) - ref.impulse).max(axis=1) / scale
+    assert d.max() <= TOL, d.max()
+    assert np.any(np.asarray(sol.used_ode))  # some rows were flagged and integrated
