@@ -71,6 +71,7 @@ class AngleOptions(eqx.Module):
     """Options of the slip-angle quadrature.
 
     - `panels`, `nodes`: Chebyshev-Lobatto panels along the arc and nodes per panel (static).
+    - `place_panels`, `place_nodes`: the same for the first, coarse pass that places the panels.
     - `capture`: the angle to the attracting ray at which the slip is finished along the ray.
     - `grid`: the number of angles on which the rays are bracketed (static).
     - `flag_distance`: a zero of `h` other than the two rays closer than this to the arc (in the
@@ -80,6 +81,8 @@ class AngleOptions(eqx.Module):
     """
 
     panels: int = eqx.field(static=True, default=10)
+    place_panels: int = eqx.field(static=True, default=6)
+    place_nodes: int = eqx.field(static=True, default=12)
     nodes: int = eqx.field(static=True, default=20)
     grid: int = eqx.field(static=True, default=32)
     capture: float = 1e-6
@@ -141,7 +144,11 @@ def _interp(vals: Float[Array, "n k"], t: Scalar, nodes, weights) -> Float[Array
 
 def _ghk(phi, A, b, mu):
     """`g`, `h` and `dh/dphi` at the angle `phi` (module docstring)."""
-    c, s = jnp.cos(phi), jnp.sin(phi)
+    return _ghk_cs(jnp.cos(phi), jnp.sin(phi), A, b, mu)
+
+
+def _ghk_cs(c, s, A, b, mu):
+    """`_ghk` from `cos phi`, `sin phi`."""
     c2 = c * c - s * s
     s2 = 2.0 * s * c
     half_diff = 0.5 * (A[1, 1] - A[0, 0])
@@ -261,10 +268,6 @@ def _u_singularity(z3, z4, phi0, sigma, a_off, b_off):
     return x_c, eps_u, ok & (eps_u < 2.0)
 
 
-def _sinc(x):
-    return jnp.sinc(x / np.pi)
-
-
 def _log1p_ratio(y):
     """`log1p(y) / y`, 1 at `y = 0`."""
     small = jnp.abs(y) < 1e-6
@@ -283,18 +286,29 @@ def _expm1_ratio(z):
 # Milestone conditions: increasing through 0 at the milestone, on the state y = (I, W, E, V)
 
 
-def _condition(a, y):
+def _condition_q(a, q):
     """A milestone condition encoded by the 11-vector `a` (one compiled root find serves every
-    milestone and rule): linear, `a[:5] . (V_n, |V_tau|, p, W, E) + a[5]`, or (`a[6] = 1`) energetic,
-    `sign(p - p_a) sqrt(F - F_a) - k sqrt(-F_a)` with `F = W` (Stronge, anchor `I1`) or `E` (Ivanov,
-    anchor `I0`): the square root of `F - F_a`, quadratic at its anchor, is linear there, so the root
-    is simple for every coefficient."""
-    V = y[5:8]
-    w = safe_norm(V[:2])
-    lin = a[0] * V[2] + a[1] * w + a[2] * y[2] + a[3] * y[3] + a[4] * y[4] + a[5]
-    F = jnp.where(a[9] > 0.5, y[4], y[3])
-    sq = jnp.sign(y[2] - a[7]) * safe_sqrt(jnp.maximum(F - a[8], 0.0)) - a[10] * safe_sqrt(-a[8])
+    milestone and rule), on `q = (V_n, |V_tau|, p, W, E)` (last axis): linear,
+    `a[:5] . q + a[5]`, or (`a[6] = 1`) energetic, `sign(p - p_a) sqrt(F - F_a) - k sqrt(-F_a)` with
+    `F = W` (Stronge, anchor `I1`) or `E` (Ivanov, anchor `I0`): the square root of `F - F_a`,
+    quadratic at its anchor, is linear there, so the root is simple for every coefficient."""
+    lin = q @ a[:5] + a[5]
+    F = jnp.where(a[9] > 0.5, q[..., 4], q[..., 3])
+    sq = jnp.sign(q[..., 2] - a[7]) * _safe_sqrt_any(jnp.maximum(F - a[8], 0.0))
+    sq = sq - a[10] * safe_sqrt(-a[8])
     return jnp.where(a[6] > 0.5, sq, lin)
+
+
+def _safe_sqrt_any(x):
+    pos = x > 0
+    return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0)), 0.0)
+
+
+def _condition(a, y):
+    """`_condition_q` on the state `y = (I, W, E, V)`."""
+    V = y[5:8]
+    q = jnp.stack([V[2], safe_norm(V[:2]), y[2], y[3], y[4]])
+    return _condition_q(a, q)
 
 
 def _form(lin, dtype, sq=None):
@@ -397,19 +411,45 @@ def angle_path(
     u_end = jnp.log(jnp.maximum(delta - cap, cap)) - jnp.log(cap)
     u1 = jnp.maximum(u0, u_end)
 
-    def nodes_on(edges):
+    # row constants of the node evaluation
+    sh, ch = jnp.sin(0.5 * delta), jnp.cos(0.5 * delta)
+    ca_, sa_ = jnp.cos(phi_a), jnp.sin(phi_a)
+    cb_, sb_ = jnp.cos(phi_b), jnp.sin(phi_b)
+
+    def nodes_on(edges, tn):
+        """`(hw, U, 1 - s, cos phi, sin phi, g, m)` at the nodes, `m = dphi/du / h`.
+
+        Four transcendental functions per node (one `exp`, one `sin`, one `cos` here, the `exp` of
+        `ln r`): with `alpha = Delta s / 2`, `beta = Delta (1 - s) / 2`, the smaller of the two,
+        `gamma`, is computed directly (so distances to the nearer ray keep full relative precision),
+        the other as `Delta / 2 - gamma` by the addition formulas, and `phi` from the nearer ray by
+        the double-angle formulas. Then `m = -sigma Delta s (1 - s) / (H sin(alpha) sin(beta))`."""
         hw = 0.5 * (edges[1:] - edges[:-1])
         U = edges[:-1, None] + hw[:, None] * (tn[None, :] + 1.0)
-        s = jax.nn.sigmoid(U)
-        sc = jax.nn.sigmoid(-U)
-        phi = jnp.where(s < 0.5, phi_b + sigma * delta * s, phi_a - sigma * delta * sc)
-        g, _, _ = _ghk(phi, A, b, mu)
-        Hphi = H0 + H1 * jnp.cos(phi) + H2 * jnp.sin(phi)
+        ex = jnp.exp(-jnp.abs(U))
+        small = ex / (1.0 + ex)  # min(s, 1 - s)
+        big = 1.0 / (1.0 + ex)  # max(s, 1 - s)
+        neg = U < 0  # s < 1/2: nearer the ray behind
+        sc = jnp.where(neg, big, small)
+        gam = 0.5 * delta * small
+        sg, cg = jnp.sin(gam), jnp.cos(gam)
+        s_other = sh * cg - ch * sg  # sin(Delta / 2 - gamma)
+        ratio_small = jnp.where(gam > 0, small / jnp.where(gam > 0, sg, 1.0), 2.0 / delta)
+        ratio_big = big / s_other
+        c2g = 1.0 - 2.0 * sg * sg
+        s2g = 2.0 * sg * cg
+        base_c = jnp.where(neg, cb_, ca_)
+        base_s = jnp.where(neg, sb_, sa_)
+        sgn = jnp.where(neg, sigma, -sigma)
+        cphi = base_c * c2g - sgn * base_s * s2g
+        sphi = base_s * c2g + sgn * base_c * s2g
+        g, _, _ = _ghk_cs(cphi, sphi, A, b, mu)
+        Hphi = H0 + H1 * cphi + H2 * sphi
         # dphi/du / h, smooth on the whole arc and free of cancellation near the rays
-        m = -4.0 * sigma / (delta * Hphi * _sinc(0.5 * delta * s) * _sinc(0.5 * delta * sc))
-        return hw, U, sc, phi, g, m
+        m = -sigma * delta * ratio_small * ratio_big / Hphi
+        return hw, U, sc, cphi, sphi, g, m
 
-    def cumint_on(hw, f):
+    def cumint_on(hw, f, S):
         """Cumulative integrals from the first edge at every node, panel by panel."""
         F = hw[:, None] * (f @ S.T)
         offs = jnp.concatenate([jnp.zeros((1,), dtype), jnp.cumsum(F[:, -1])[:-1]])
@@ -421,13 +461,15 @@ def angle_path(
     # nearness of the singularity u_c (the density `1 + |d ln r/du| / 2 + 2 / |u - u_c|`).
     x_c, eps_u, sing = jax.lax.stop_gradient(_u_singularity(z3, z4, phi0, sigma, a_off, b_off))
     u0s, u1s = jax.lax.stop_gradient((u0, u1))
-    frac1 = jnp.arange(P + 1, dtype=dtype) / P
-    hw1, U1, _, _, g1, m1 = jax.lax.stop_gradient(nodes_on(u0s + (u1s - u0s) * frac1))
-    L1 = cumint_on(hw1, g1 * m1)
-    tv = cumint_on(hw1, jnp.abs(g1 * m1))
+    P1, N1 = opts.place_panels, opts.place_nodes
+    tn1, S1, _ = _cheb(N1, dtype)
+    frac1 = jnp.arange(P1 + 1, dtype=dtype) / P1
+    hw1, U1, _, _, _, g1, m1 = jax.lax.stop_gradient(nodes_on(u0s + (u1s - u0s) * frac1, tn1))
+    L1 = cumint_on(hw1, g1 * m1, S1)
+    tv = cumint_on(hw1, jnp.abs(g1 * m1), S1)
     r_stop = jnp.asarray(1e-13 if dtype == jnp.float64 else 1e-7, dtype)
     # the nodes in order, each panel's first (its predecessor's last) dropped
-    keep = np.ones((P, N), bool)
+    keep = np.ones((P1, N1), bool)
     keep[1:, 0] = False
     keep = np.flatnonzero(keep)
     uf, Lf, tvf = (x.reshape(-1)[keep] for x in (U1, L1, tv))
@@ -458,24 +500,25 @@ def angle_path(
         u1,
     )
     edges = u0 + (u_hi - u0) * frac
-    hw, U, sc, phi, g, m = nodes_on(edges)
+    hw, U, sc, cphi, sphi, g, m = nodes_on(edges, tn)
 
     def cumint(f):
-        return cumint_on(hw, f)
+        return cumint_on(hw, f, S)
 
     L = cumint(g * m)
     lmax = 60.0 if dtype == jnp.float64 else 30.0
     r = r0 * jnp.exp(jnp.minimum(L, lmax))
     rm = r * m
     p = cumint(rm)
-    It1 = cumint(-mu * jnp.cos(phi) * rm)
-    It2 = cumint(-mu * jnp.sin(phi) * rm)
+    It1 = cumint(-mu * cphi * rm)
+    It2 = cumint(-mu * sphi * rm)
     I = jnp.stack([It1, It2, p], axis=-1)  # (P, N, 3)
     V = vn + I @ Cn.T
     W = cumint(V[..., 2] * rm)
     E = jnp.einsum("...i,i->...", I, vn) + 0.5 * jnp.einsum("...i,...i->...", I, I @ Cn.T)
-    Y = jnp.concatenate([I, W[..., None], E[..., None], V], axis=-1)  # (P, N, 8)
-    Yf = Y.reshape(P * N, 8)
+    # what the root finds interpolate: (I, W); V and E follow from I (2.3), (2.5)
+    Z = jnp.concatenate([I, W[..., None]], axis=-1)  # (P, N, 4)
+    Qf = jnp.stack([V[..., 2], r, p, W, E], axis=-1).reshape(P * N, 5)
 
     # hard rows: another zero of h near the arc (near-double ray, or the mu where rays trade
     # places), the quadrature inconsistent with itself (|V_tau| from I against r), a growth of the
@@ -489,6 +532,9 @@ def angle_path(
         | ~(consistency <= jnp.maximum(opts.flag_consistency, 256 * eps))
         | (jnp.max(L) > lmax - 20.0)
         | ~slipping
+        # grazing: the milestones crowd into the first sliver of the arc, where the interpolants
+        # resolve them only to the arc's own scale
+        | (jnp.abs(vn[2]) < 1e-5)
         | (h0 == 0)
         | ~(mu > 0)
         # an ill-conditioned C is the stiff integrator's (tr(C)^3 / det(C) bounds cond(C) above)
@@ -496,7 +542,7 @@ def angle_path(
     )
 
     # the ray phase: from the capture point along theta_a, with the first-order correction in delta
-    yc = Yf[-1]
+    yc = _state(Z[-1, -1, :3], Z[-1, -1, 3], Cn, vn)
     Ic, Wc = yc[:3], yc[3]
     rc = r[-1, -1]
     dc = -sigma * delta * sc[-1, -1]  # phi - phi_a at capture
@@ -546,29 +592,39 @@ def angle_path(
 
     def on_arc(a):
         """The first upward crossing of the condition `a` on the arc: `(found, y)`."""
-        F = jax.vmap(lambda y: _condition(a, y))(Yf)
+        F = _condition_q(a, Qf)
         up = (F[:-1] < 0) & (F[1:] >= 0)
         already = F[0] >= 0
         found = jnp.any(up) | already
         j = jnp.argmax(up)
         k = j // N
         i = jnp.minimum(j % N, N - 2)
-        vals = Y[k]
+        vals = Z[k]
+
+        def state_at(t, vals):
+            z = _interp(vals, t, tn, bw)
+            return _state(z[:3], z[3], Cn, vn)
 
         def cond(t, vals, a):
-            return _condition(a, _interp(vals, t, tn, bw))
+            return _condition(a, state_at(t, vals))
 
         def with_slope(t, vals, a):
             return jax.jvp(lambda t: cond(t, vals, a), (t,), (jnp.ones_like(t),))
 
-        vals_s, a_s = jax.lax.stop_gradient((vals, a))
+        # the bracket is refined on the interpolant of the condition's values at the panel's nodes
+        # (the condition is analytic along the arc); the last Newton step, on the interpolated
+        # state, gives the implicit-function derivative
+        Fk = jax.lax.stop_gradient(F.reshape(P, N)[k])
+
+        def cond_scalar(t):
+            return _interp(Fk[:, None], t, tn, bw)[0]
 
         def body(_, state):
             # Illinois' regula falsi: superlinear, and never leaves the bracket
             lo, hi, f_lo, f_hi, side = state
             t = lo - f_lo * safe_div(hi - lo, f_hi - f_lo, f_hi > f_lo, 0.0)
             t = jnp.clip(t, lo, hi)
-            f = cond(t, vals_s, a_s)
+            f = cond_scalar(t)
             left = f < 0
             f_hi = jnp.where(left & (side == 1), 0.5 * f_hi, f_hi)
             f_lo = jnp.where(~left & (side == -1), 0.5 * f_lo, f_lo)
@@ -583,7 +639,9 @@ def angle_path(
         t = jax.lax.stop_gradient(t)
         f, df = with_slope(t, vals, a)
         t = t - safe_div(f, jax.lax.stop_gradient(df), df > 0, 0.0)
-        y = jnp.where(already, Yf[0], _interp(vals, t, tn, bw))
+        y = jnp.where(
+            already, _state(jnp.zeros(3, dtype), jnp.zeros((), dtype), Cn, vn), state_at(t, vals)
+        )
         return found, y
 
     def on_ray(a, x_lin, ok_lin):

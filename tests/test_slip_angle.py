@@ -353,3 +353,36 @@ def test_solve_with_path_angle_sends_hard_rows_to_the_integrator():
     d = np.abs(np.asarray(sol.impulse) - ref.impulse).max(axis=1) / scale
     assert d.max() <= TOL, d.max()
     assert np.any(np.asarray(sol.used_ode))  # some rows were flagged and integrated
+
+
+@pytest.mark.parametrize("dtype", [jnp.float64, jnp.float32])
+@pytest.mark.parametrize(
+    "name", ["grazing", "no_initial_slip", "mu_1e3", "ill_conditioned", "mass_ratio_1e6"]
+)
+def test_hard_cases_through_path_angle(name, dtype):
+    # the hard cases of test_hard_cases: stable through path="angle" (the rows it cannot take are
+    # integrated or closed form), equal to the default path, with finite gradients
+    from test_hard_cases import C_ILL32, CASES
+
+    C, v, mu = CASES[name]
+    if dtype == jnp.float32 and name == "ill_conditioned":
+        C = C_ILL32
+    C, v, mu = jnp.asarray(C, dtype), jnp.asarray(v, dtype), jnp.asarray(mu, dtype)
+    kinds = jnp.array([0, 1, 2, 3, 3])
+    ks = jnp.array([0.5, 0.5, 0.5, 0.5, -0.5], dtype)
+
+    def f(mu, kind, k, path):
+        return ji.solve(C, v, mu=mu, rule=ji.RuleSpec(kind, k), throw=False, path=path)
+
+    a = jax.vmap(lambda m, kd, k: f(m, kd, k, "angle"), in_axes=(None, 0, 0))(mu, kinds, ks)
+    b = jax.vmap(lambda m, kd, k: f(m, kd, k, "auto"), in_axes=(None, 0, 0))(mu, kinds, ks)
+    assert np.all(np.asarray(a.ok))
+    scale = np.linalg.norm(np.asarray(b.impulse, float), axis=1)
+    tol = TOL if dtype == jnp.float64 else 1e-4
+    d = np.abs(np.asarray(a.impulse, float) - np.asarray(b.impulse, float)).max(axis=1) / scale
+    assert d.max() <= tol, d.max()
+    g = jax.vmap(
+        jax.grad(lambda m, kd, k: f(m, kd, k, "angle").energy_change, argnums=(0, 2)),
+        in_axes=(None, 0, 0),
+    )(mu, kinds, ks)
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in g)
