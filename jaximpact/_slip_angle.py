@@ -158,12 +158,11 @@ def _ghk_cs(c, s, A, b, mu):
     return g, h, dh
 
 
-def _ray_offset(phi0, sigma, ahead: bool, A, b, mu, grid: int):
-    """The offset `t > 0` to the first zero of `h` from `phi0` in the direction of the slip
-    (`ahead`) or against it: `phi0 + sigma t` or `phi0 - sigma t`. Bracketed on `grid` angles,
-    bisected, polished by Newton's method; the last Newton step is taken from a stopped iterate so that
-    the derivative is the implicit-function one."""
-    dirn = sigma if ahead else -sigma
+def _ray_offset(phi0, sigma, dirn, A, b, mu, grid: int):
+    """The offset `t > 0` to the first zero of `h` from `phi0` in the direction `dirn` (`sigma`: the
+    direction of the slip, ahead; `-sigma`: behind), the zero at `phi0 + dirn t`. Bracketed on `grid`
+    angles, bisected, polished by Newton's method; the last Newton step is taken from a stopped
+    iterate so that the derivative is the implicit-function one."""
 
     def f(t, A, b, mu, phi0):
         _, h, dh = _ghk(phi0 + dirn * t, A, b, mu)
@@ -396,8 +395,10 @@ def angle_path(
     sigma = jnp.where(h0 >= 0, 1.0, -1.0).astype(dtype)
 
     # the rays behind and ahead, and the arc between them
-    a_off = _ray_offset(phi0, sigma, True, A, b, mu, opts.grid)
-    b_off = _ray_offset(phi0, sigma, False, A, b, mu, opts.grid)
+    # both rays in one traced search (half the program)
+    a_off, b_off = jax.vmap(lambda d: _ray_offset(phi0, sigma, d, A, b, mu, opts.grid))(
+        jnp.stack([sigma, -sigma])
+    )
     phi_a = phi0 + sigma * a_off
     phi_b = phi0 - sigma * b_off
     delta = a_off + b_off

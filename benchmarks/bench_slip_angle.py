@@ -1,0 +1,221 @@
+"""The loop-free slip-angle solve of the turning 3-D slip phase (`_slip_angle.angle_path`, issue 11):
+throughput, compile times, gradient cost, float32, accuracy; measured side by side in one process.
+
+- throughput: `jit(vmap(angle_path))` over N random turning contacts (`turning_contacts`, Newton's
+  rule), float64 and float32, at N = 1e3 and 1e4; the rows it flags hard are counted (they go to the
+  integrator in `solve(..., path="angle")`, which is timed too, end to end);
+- the diffrax path (`solve` default, rtol 1e-9 as in the other benchmarks) on the same rows at
+  N = 1e3, in the same process, for the speed-up;
+- gradients: the loss `sum |I|^2` over the batch, forward, reverse mode in `(mu, e)` and forward
+  mode (`jax.jvp`, one tangent), ratios to the forward solve; each program's compile time;
+- accuracy: the impulse against the independent scipy reference (`reference_rows`), relative to `|I|`.
+
+Run: `python benchmarks/bench_slip_angle.py [smoke|quick|full]`; writes `results/cpu/slip_angle.json`.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+from _common import (
+    MODES,
+    ROOT,
+    Mode,
+    compile_fn,
+    log,
+    machine_info,
+    pick,
+    reference_rows,
+    save_json,
+    time_call,
+    turning_contacts,
+)
+
+NAME = "slip_angle"
+
+
+def _angle_fn():
+    from jaximpact._restitution import RuleSpec
+    from jaximpact._slip_angle import angle_path
+
+    def f(C, v, mu, e):
+        import jax
+
+        def one(C, v, mu, e):
+            res = angle_path(C, v, mu, RuleSpec(0, e))
+            return res.path.end.I, res.hard
+
+        return jax.vmap(one)(C, v, mu, e)
+
+    return f
+
+
+def _solve_fn(path: str, rtol=None):
+    import jax
+
+    from jaximpact import Newton, solve
+
+    def f(C, v, mu, e):
+        def one(C, v, mu, e):
+            kw = {} if rtol is None else {"rtol": rtol, "atol": rtol * 1e-2}
+            sol = solve(
+                C, v, mu=mu, rule=Newton(e), throw=False, path=path, stiff_solver=None, **kw
+            )
+            return sol.impulse, sol.used_ode
+
+        return jax.vmap(one)(C, v, mu, e)
+
+    return f
+
+
+def _loss_fn():
+    import jax
+    import jax.numpy as jnp
+
+    from jaximpact._restitution import RuleSpec
+    from jaximpact._slip_angle import angle_path
+
+    def loss(theta, C, v):
+        mu, e = theta[0], theta[1]
+        I = jax.vmap(lambda C, v: angle_path(C, v, mu, RuleSpec(0, e)).path.end.I)(C, v)
+        return jnp.sum(I * I)
+
+    return loss
+
+
+def run(mode: Mode, info: dict, shared: dict) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    res: dict = {"name": NAME, "series": {}}
+    sizes = pick(mode, [256], [1000, 10000], [1000, 10000])
+    n_ref = pick(mode, 4, 40, 100)
+    host = turning_contacts(max(sizes))
+
+    # throughput, float64 and float32
+    for dtype in ("float64", "float32"):
+        for n in sizes:
+            args = tuple(jnp.asarray(x[:n], dtype) for x in host)
+            compiled, c = compile_fn(_angle_fn(), *args)
+            t = time_call(lambda: compiled(*args), mode)
+            I, hard = t.pop("output")
+            key = f"angle_{dtype}_{n}"
+            res["series"][key] = {
+                "n": n,
+                "compile_s": c,
+                "median_s": t["median_s"],
+                "iqr_s": t["iqr_s"],
+                "impacts_per_s": n / t["median_s"],
+                "hard_rows": int(np.asarray(hard).sum()),
+            }
+            log(
+                f"{key}: {n / t['median_s']:.0f} impacts/s, compile {c:.1f} s, hard {int(hard.sum())}"
+            )
+            if dtype == "float64" and n == min(sizes):
+                res["angle_impulse_f64"] = np.asarray(I)
+                res["angle_hard_f64"] = np.asarray(hard)
+            if dtype == "float32" and n == min(sizes):
+                res["angle_impulse_f32"] = np.asarray(I)
+
+    # end to end through solve(path="angle") (hard rows integrated), and the diffrax path
+    n = min(sizes)
+    args = tuple(jnp.asarray(x[:n]) for x in host)
+    for key, fn in (
+        ("solve_angle", _solve_fn("angle")),
+        ("solve_ode_rtol1e-9", _solve_fn("auto", 1e-9)),
+    ):
+        compiled, c = compile_fn(fn, *args)
+        t = time_call(lambda: compiled(*args), mode)
+        I, used = t.pop("output")
+        res["series"][f"{key}_{n}"] = {
+            "n": n,
+            "compile_s": c,
+            "median_s": t["median_s"],
+            "impacts_per_s": n / t["median_s"],
+            "integrated_rows": int(np.asarray(used).sum()),
+        }
+        log(f"{key}_{n}: {n / t['median_s']:.0f} impacts/s, compile {c:.1f} s")
+
+    # gradients
+    n = max(sizes)
+    C = jnp.asarray(host[0][:n])
+    v = jnp.asarray(host[1][:n])
+    theta = jnp.asarray([0.5, 0.6])
+    loss = _loss_fn()
+    tangent = jnp.asarray([1.0, 0.0])
+    progs = {
+        "forward": loss,
+        "reverse": jax.grad(loss),
+        "forward_mode": lambda th, C, v: jax.jvp(lambda t: loss(t, C, v), (th,), (tangent,)),
+    }
+    times = {}
+    for key, fn in progs.items():
+        compiled, c = compile_fn(fn, theta, C, v)
+        t = time_call(lambda compiled=compiled: compiled(theta, C, v), mode)
+        t.pop("output")
+        times[key] = t["median_s"]
+        res["series"][f"grad_{key}_{n}"] = {"compile_s": c, "median_s": t["median_s"]}
+        log(f"grad {key}: {t['median_s'] * 1e3:.1f} ms, compile {c:.1f} s")
+    res["gradient_ratios"] = {
+        "reverse_over_forward": times["reverse"] / times["forward"],
+        "forward_mode_over_forward": times["forward_mode"] / times["forward"],
+    }
+
+    # the scipy solve_ivp loop (DOP853 at rtol 1e-9, bench_baselines) on the first rows, this process
+    import time
+
+    from bench_baselines import scipy_newton_3d
+
+    n_sc = pick(mode, 5, 100, 300)
+    t0 = time.perf_counter()
+    for i in range(n_sc):
+        scipy_newton_3d(host[0][i], host[1][i], host[2][i], host[3][i], 1e-9)
+    scipy_rate = n_sc / (time.perf_counter() - t0)
+    res["series"]["scipy_loop_dop853_rtol1e-9"] = {"n": n_sc, "impacts_per_s": scipy_rate}
+    log(f"scipy loop: {scipy_rate:.0f} impacts/s")
+
+    # accuracy against the independent reference
+    ref = reference_rows(*host, n=n_ref, shared=shared)
+    rows = ref["rows"]
+    rows = rows[rows < len(res["angle_impulse_f64"])]
+    I = res.pop("angle_impulse_f64")[rows]
+    I32 = res.pop("angle_impulse_f32")[rows]
+    hard = res.pop("angle_hard_f64")[rows]
+    R = ref["impulse"][: len(rows)]
+    scale = np.linalg.norm(R, axis=1)
+    err = np.abs(I - R).max(axis=1) / scale
+    err32 = np.abs(I32 - R).max(axis=1) / scale
+    res["accuracy"] = {
+        "rows": len(rows),
+        "hard_rows": int(hard.sum()),
+        "max_rel_err_f64_unflagged": float(err[~hard].max()),
+        "median_rel_err_f64": float(np.median(err)),
+        "max_rel_err_f32_unflagged": float(err32[~hard].max()),
+        "reference_s_per_impact": ref["s_per_impact"],
+    }
+    s = res["series"]
+    big = max(sizes)
+    res["ratios"] = {
+        "angle_f64_over_ode_at_n_small": s[f"angle_float64_{min(sizes)}"]["impacts_per_s"]
+        / s[f"solve_ode_rtol1e-9_{min(sizes)}"]["impacts_per_s"],
+        "angle_f64_over_scipy_loop": s[f"angle_float64_{big}"]["impacts_per_s"] / scipy_rate,
+        "solve_angle_over_scipy_loop": s[f"solve_angle_{min(sizes)}"]["impacts_per_s"] / scipy_rate,
+        "f32_over_f64": s[f"angle_float32_{big}"]["impacts_per_s"]
+        / s[f"angle_float64_{big}"]["impacts_per_s"],
+        "cost_per_impact_big_over_small": s[f"angle_float64_{min(sizes)}"]["impacts_per_s"]
+        / s[f"angle_float64_{big}"]["impacts_per_s"],
+    }
+    log(f"ratios {res['ratios']}, gradients {res['gradient_ratios']}, accuracy {res['accuracy']}")
+    return res
+
+
+if __name__ == "__main__":
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    mode = MODES[sys.argv[1] if len(sys.argv) > 1 else "quick"]
+    info = machine_info()
+    out = run(mode, info, {})
+    out["machine"] = info
+    save_json(ROOT / "results" / "cpu" / f"{NAME}.json", out)
