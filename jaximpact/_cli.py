@@ -453,8 +453,10 @@ def _cmd_solve(args) -> int:
         raise CLIError(
             f"{in_file}rule: expected newton, poisson, stronge or ivanov, got {json.dumps(rule)}"
         )
-    if path not in ("auto", "closed_form", "ode"):
-        raise CLIError(f"{in_file}path: expected auto, closed_form or ode, got {json.dumps(path)}")
+    if path not in ("auto", "closed_form", "ode", "angle"):
+        raise CLIError(
+            f"{in_file}path: expected auto, closed_form, ode or angle, got {json.dumps(path)}"
+        )
 
     _enable_x64()
     import jax.numpy as jnp
@@ -537,8 +539,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--coef", type=float, help="the rule's coefficient")
     s.add_argument(
         "--path",
-        choices=["auto", "closed_form", "ode"],
-        help="closed form, ODE, or auto: closed form where it is exact (default: auto)",
+        choices=["auto", "closed_form", "ode", "angle"],
+        help="closed form, ODE, or auto: closed form where it is exact; angle: as auto, a turning "
+        "3-D slip solved loop-free in the slip angle (default: auto)",
     )
     s.set_defaults(func=_cmd_solve)
 
