@@ -85,6 +85,8 @@ def _loss_fn():
 
 
 def run(mode: Mode, info: dict, shared: dict) -> dict:
+    if mode.smoke:  # about a minute of compiling: too much for the test suite's smoke run
+        return {"name": NAME, "skipped": "not run in smoke mode"}
     import jax
     import jax.numpy as jnp
 

@@ -1035,6 +1035,57 @@ def _sec_sweep(R):
     return "\n".join(lines)
 
 
+def _sec_slip_angle(R):
+    sa = R.get("slip_angle")
+    if not sa:
+        return ""
+    lines = ['## The loop-free slip-angle solve (`bench_slip_angle.py`, `solve(path="angle")`)', ""]
+    if "error" in sa:
+        return "\n".join(lines) + _err(sa)
+    if "skipped" in sa:
+        return "\n".join(lines + [f"Skipped: {sa['skipped']}.", ""])
+    s, r, a = sa["series"], sa["ratios"], sa["accuracy"]
+    m = sa.get("machine", {})
+    rows = []
+    for key, label in (
+        ("angle_float64_1000", "angle core, float64, N = 1e3"),
+        ("angle_float64_10000", "angle core, float64, N = 1e4"),
+        ("angle_float32_1000", "angle core, float32, N = 1e3"),
+        ("angle_float32_10000", "angle core, float32, N = 1e4"),
+        ("solve_angle_1000", "`solve(path='angle')` end to end, N = 1e3"),
+        ("solve_ode_rtol1e-9_1000", "`solve` (diffrax, rtol 1e-9), N = 1e3"),
+        ("scipy_loop_dop853_rtol1e-9", "scipy DOP853 loop, rtol 1e-9"),
+    ):
+        x = s.get(key)
+        if x:
+            extra = x.get("hard_rows", x.get("integrated_rows", "-"))
+            comp = f"{x['compile_s']:.1f}" if "compile_s" in x else "-"
+            rows.append([label, _rate(x["impacts_per_s"]), comp, str(extra)])
+    g = sa["gradient_ratios"]
+    lines += [
+        "Random turning contacts (`turning_contacts`), one `jit(vmap(...))` each, measured in one "
+        f"process (commit `{m.get('commit', '?')}`, load average {m.get('loadavg_start', ['?'])[0]:.1f}"
+        " at the start on this 2-core machine: other jobs ran beside it, so the rates are low in "
+        "absolute terms; compare within the table).",
+        "",
+        _table(["program", "impacts/s", "compile s", "rows flagged hard / integrated"], rows),
+        "",
+        f"Accuracy on {a['rows']} rows against the scipy reference (rtol 1e-13): at most "
+        f"{a['max_rel_err_f64_unflagged']:.1e} relative in float64 (median "
+        f"{a['median_rel_err_f64']:.1e}), {a['max_rel_err_f32_unflagged']:.1e} in float32. The angle "
+        f"core is {r['angle_f64_over_ode_at_n_small']:.1f}x the diffrax path and "
+        f"{r['angle_f64_over_scipy_loop']:.0f}x the scipy loop; end to end with its hard rows "
+        f"integrated, {r['solve_angle_over_scipy_loop']:.0f}x; cost per impact at N = 1e4 over "
+        f"N = 1e3: {r['cost_per_impact_big_over_small']:.2f}; float32 over float64: "
+        f"{r['f32_over_f64']:.2f}; reverse-mode gradient over forward {g['reverse_over_forward']:.2f}, "
+        f"forward mode {g['forward_mode_over_forward']:.2f}. Against issue 11's targets (100x the "
+        "scipy loop, compile within 10 s, cost ratio <= 1.5) this is not yet enough, so it is opt-in, "
+        "not the default.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
 def _sec_compliance(R):
     c = R.get("compliance")
     if not c:
@@ -1549,6 +1600,7 @@ def write(out: Path):
         _sec_baselines(R),
         _sec_sweep(R),
         _sec_cli_cache(R),
+        _sec_slip_angle(R),
         _sec_compliance(R),
         _sec_gpu(out, figs_gpu),
         _sec_history(out),

@@ -38,10 +38,12 @@ BENCHES = (
     "sweep",
     "cli_cache",
     "compliance",
+    "slip_angle",
 )
-# Left out of --quick (its 5-minute budget): about a minute of fresh `jaximpact` processes. Run it with
-# `--only cli_cache`, in a full run, or on its own: `python benchmarks/bench_cli_cache.py`.
-NOT_QUICK = ("cli_cache",)
+# Left out of --quick (its 5-minute budget): cli_cache is about a minute of fresh `jaximpact`
+# processes, slip_angle three minutes of compiling. Run them with `--only cli_cache,slip_angle`, in a
+# full run, or on their own: `python benchmarks/bench_cli_cache.py`.
+NOT_QUICK = ("cli_cache", "slip_angle")
 
 
 def main(argv=None) -> int:
