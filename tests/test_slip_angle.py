@@ -292,6 +292,7 @@ def test_gradients_match_finite_differences():
     np.testing.assert_allclose(gC[:n, 0, 2] + gC[:n, 2, 0], fd[:n], rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.slow  # a program of its own (about 40 s to compile): the slow suite's
 def test_forward_mode_works_with_the_defaults():
     C, v, mu, name, k = _turning_cases(1, seed=12)[0]
 
@@ -334,6 +335,7 @@ def test_solve_with_path_angle_equals_the_integrated_path(name):
     assert bool(a.stuck) == bool(b.stuck) and bool(a.reversed) == bool(b.reversed)
 
 
+@pytest.mark.slow  # a program of its own (about 40 s to compile): the slow suite's
 def test_solve_with_path_angle_sends_hard_rows_to_the_integrator():
     # near the mu where rays are born or die: the flagged rows are integrated, so every row agrees
     cases = _ray_threshold_cases(seed=5)[:16]
