@@ -1179,15 +1179,18 @@ def _sec_cli_cache(R):
         "",
     ]
     imp = cc.get("imports") or {}
-    host = cc.get("host") or {}
+    host = cc.get("host") or cc.get("machine") or {}
     load = cc.get("loadavg_start"), cc.get("loadavg_end")
     if imp:
         lines += [
             "Paid on every run, cached or not: `import jaximpact`, "
             f"{imp['jaximpact']['wall_s']:.1f} s wall ({imp['jaximpact']['cpu_s']:.1f} s CPU), of "
-            f"which `import jax` {imp['jax']['wall_s']:.1f} s ({imp['jax']['cpu_s']:.1f} s), and "
-            "tracing and lowering every program (the cache is keyed by the lowered program: only "
-            "XLA's compilation is saved). Those are most of what a second `fit` still costs.",
+            f"which `import jax` {imp['jax']['wall_s']:.1f} s ({imp['jax']['cpu_s']:.1f} s): the "
+            "floor of every second run. JAX's cache is keyed by the lowered program, so it saves "
+            "only XLA's compilation; `fit`'s evaluation and `paper`'s numbers are also kept as traced "
+            "programs (`jaximpact/_programs.py`), so their second runs do not trace them either. "
+            "What a second `fit` pays beyond the import is mostly its 1,275 evaluations of the "
+            "closed form (about 1 s).",
             "",
         ]
     if host or all(load):
