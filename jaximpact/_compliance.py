@@ -176,8 +176,8 @@ class HertzMindlin(AbstractCompliance):
     young_modulus: Float[Array, ""] | None
     plane_young_modulus: Float[Array, ""] | None
     given_ratio: Float[Array, ""] | None
-    exponent: ClassVar[float] = 1.5
-    name: ClassVar[str] = "hertz-mindlin"
+    exponent: ClassVar[float] = 1.5  # pyright: ignore[reportIncompatibleVariableOverride]
+    name: ClassVar[str] = "hertz-mindlin"  # pyright: ignore[reportIncompatibleVariableOverride]
 
     def __init__(
         self,
@@ -254,6 +254,7 @@ class HertzMindlin(AbstractCompliance):
             else self.young_modulus / self.plane_young_modulus
         )
         # an elastic plane of the sphere's modulus: E1 / E2 = 1
+        assert self.poisson_ratio is not None  # set whenever given_ratio is not (__init__)
         r = jnp.ones_like(self.poisson_ratio) if r is None else r
         return mindlin_ratio(self.poisson_ratio, self.plane_poisson_ratio, r)
 
@@ -268,8 +269,8 @@ class LinearSpring(AbstractCompliance):
     """
 
     given_ratio: Float[Array, ""]
-    exponent: ClassVar[float] = 1.0
-    name: ClassVar[str] = "linear-spring"
+    exponent: ClassVar[float] = 1.0  # pyright: ignore[reportIncompatibleVariableOverride]
+    name: ClassVar[str] = "linear-spring"  # pyright: ignore[reportIncompatibleVariableOverride]
 
     def __init__(self, stiffness_ratio: ArrayLike):
         self.given_ratio = _as_float(stiffness_ratio)

@@ -57,7 +57,9 @@ def _environment_digest() -> str:
 
 def _signature(args: tuple, static: dict) -> str:
     leaves, treedef = jax.tree_util.tree_flatten(args)
-    parts = [str(treedef), repr(sorted(static.items())), str(jax.config.jax_enable_x64)]
+    # The default float (float64 with x64 on) decides the traced program as much as the shapes do.
+    x64 = str(jax.dtypes.canonicalize_dtype(np.float64))
+    parts = [str(treedef), repr(sorted(static.items())), x64]
     for x in leaves:
         # Arrays carry their own shape and dtype; converting them would cost a dispatch per call.
         a = x if hasattr(x, "dtype") and hasattr(x, "shape") else np.asarray(x)
@@ -103,7 +105,7 @@ class StoredProgram:
             return functools.partial(self.jitted, **static)
 
 
-def _write_atomically(path: Path, data: bytes) -> None:
+def _write_atomically(path: Path, data: bytes | bytearray) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=path.suffix)
     try:
