@@ -65,6 +65,7 @@ from ._closed_form import (
 )
 from ._custom_types import Mat, Scalar, Vec
 from ._restitution import RULE_KINDS, RuleSpec
+from ._slip_ode import _end_form, _form
 
 
 class AngleOptions(eqx.Module):
@@ -308,32 +309,6 @@ def _condition(a, y):
     V = y[5:8]
     q = jnp.stack([V[2], safe_norm(V[:2]), y[2], y[3], y[4]])
     return _condition_q(a, q)
-
-
-def _form(lin, dtype, sq=None):
-    z = jnp.zeros((), dtype)
-    if sq is None:
-        tail = [z, z, z, z, z]
-    else:
-        pa, Fa, which, k = sq
-        tail = [jnp.ones((), dtype), pa, Fa, jnp.asarray(which, dtype), k]
-    return jnp.stack([jnp.asarray(x, dtype) for x in list(lin) + tail])
-
-
-def _end_form(rule: RuleSpec, vn, y1, y0, dtype):
-    """The rule's end condition given the states at `I1` and `I0`: Newton (1.5) `V_n = e |V_n-|`,
-    Poisson (1.4) `p = (1 + kappa) p1`, Stronge (4.3) `W = (1 - eta^2) W(I1)`, Ivanov (4.1)
-    `E = (1 - eta^2) E(I0)`."""
-    k = rule.k
-    z = jnp.zeros((), dtype)
-    one = jnp.ones((), dtype)
-    forms = [
-        _form([one, z, z, z, z, k * vn[2]], dtype),
-        _form([z, z, one, z, z, -(1.0 + k) * y1[2]], dtype),
-        _form([z] * 6, dtype, sq=(y1[2], y1[3], 0.0, k)),
-        _form([z] * 6, dtype, sq=(y0[2], y0[4], 1.0, k)),
-    ]
-    return jnp.select([rule.kind == i for i in range(4)], forms)
 
 
 def _state(I, W, Cn, vn):

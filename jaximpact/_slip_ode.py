@@ -2,7 +2,7 @@
 
 While `V_tau != 0` the impulse obeys `dI/dp = n - mu theta`, `theta = V_tau / |V_tau|` (1.3), and the
 slip direction turns at the rate `d theta / dp ~ 1 / |V_tau|` (2.8): singular at stick. We integrate
-instead in the regularised variable `s` with `dp / ds = |V_tau|` (NOTES trap 1):
+instead in the regularised variable `s` with `dp / ds = |V_tau|` (docs/PAPER_NOTES.md, trap 1):
 
     dI/ds = n |V_tau| - mu V_tau,      V = V- + C I (2.3),
     dW/ds = V_n |V_tau|,               dE/ds = (V_n - mu |V_tau|) |V_tau| = Z |V_tau|.
@@ -14,7 +14,7 @@ the stick point (in `s` the path only approaches it). The solve stops where `|V_
 that closure is `O(stick_tol * |V-|)` times the remaining turn of `theta`, which itself decays there.
 
 The state is made dimensionless by `|V-|` and `tr(C) / dim`, so tolerances are relative to the data's
-own scale (NOTES trap 11). Each milestone is a separate smooth solve with two events (the milestone's
+own scale (docs/PAPER_NOTES.md, trap 11). Each milestone is a separate smooth solve with two events (the milestone's
 own condition, then stick), so no sign or norm discontinuity is ever inside a vector field (diffrax
 issue 729) and two conditions of one solve never race (diffrax issue 639: the milestone is first in
 pytree order, and a stick that a milestone's step overtook is seen at the next start).
@@ -183,7 +183,7 @@ def _form_value(a, y):
       `F = W` (`a[9] = 0`) or `E` (`a[9] = 1`) and the anchor `(p_a, F_a) = (a[7], a[8])`, `k = a[10]`.
       `F - F_a` is quadratic at the anchor (`W` at `I1`, `E` at `I0`), so its square root is linear
       there: the root is simple for every coefficient, where `F - (1 - k^2) F_a` would have a double
-      root at `k = 0` (NOTES trap 8) on which Newton's method stalls.
+      root at `k = 0` (docs/PAPER_NOTES.md, trap 8) on which Newton's method stalls.
     """
     V = y[5:8]
     w = safe_norm(V[:2])
