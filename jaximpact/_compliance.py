@@ -92,7 +92,7 @@ import optimistix as optx
 from jaxtyping import Array, ArrayLike, Bool, Float, Int
 
 from ._closed_form import safe_div, safe_norm, safe_sqrt
-from ._observables import SphereRebound
+from ._observables import SphereRebound, rebound_observables, sphere_inputs
 from ._restitution import RULE_KINDS, AbstractRule, RuleSpec, Stronge, _is_concrete
 from ._slip_ode import _KeepStepStart, _steppable
 
@@ -865,20 +865,15 @@ def compliant_sphere_rebound(
     `Stronge`); `solve_options` go to [`jaximpact.solve_compliant`][].
     """
     planar = spin is None or jnp.ndim(spin) == 0
-    a = jnp.deg2rad(_as_float(angle_deg))
-    speed = _as_float(speed_m_s)
-    dtype = jnp.result_type(a, speed, _as_float(mass), _as_float(radius))
-    a = a.astype(dtype)
-    speed = speed.astype(dtype)
-    m = jnp.asarray(mass, dtype)
-    R = jnp.asarray(radius, dtype)
-    J = 0.4 * m * R * R if inertia is None else jnp.asarray(inertia, dtype)
-    if spin is None:
-        w = jnp.zeros(3, dtype)
-    elif planar:
-        w = jnp.zeros(3, dtype).at[1].set(jnp.asarray(spin, dtype))
-    else:
-        w = jnp.asarray(spin, dtype)
+    a, speed, m, R, J, w = sphere_inputs(
+        _as_float(angle_deg),
+        _as_float(speed_m_s),
+        _as_float(mass),
+        _as_float(radius),
+        inertia,
+        spin,
+    )
+    dtype = a.dtype
     z = jnp.zeros((), dtype)
     v = jnp.stack([speed * jnp.sin(a), z, -speed * jnp.cos(a)])
     V = v + jnp.stack([-R * w[1], R * w[0], z])  # w x r, r = (0, 0, -R)
@@ -893,18 +888,9 @@ def compliant_sphere_rebound(
         C = jnp.diag(jnp.stack([k_t, k_t, 1.0 / m]))
         sol = solve_compliant(C, V, mu=mu, compliance=compliance, rule=rule, **solve_options)
         I = sol.impulse
-    v_plus = v + I / m
-    w_plus = w + jnp.stack([R * I[1], -R * I[0], z]) / J
-    T_minus = 0.5 * m * jnp.dot(v, v) + 0.5 * J * jnp.dot(w, w)
-    # the observables exactly as `sphere_rebound` defines them (`_observables.py`)
-    speed_t = safe_norm(v[:2])
-    along = safe_div(jnp.dot(v_plus[:2], v[:2]), speed_t * speed_t, speed_t > 0, jnp.nan)
+    obs, v_plus, w_plus = rebound_observables(v, w, I, sol.energy_change, m, R, J)
     return SphereRebound(
-        normal_cor=-v_plus[2] / v[2],
-        tangential_cor=along,
-        loss_coefficient=-sol.energy_change / T_minus,
-        rebound_spin_rad_s=safe_norm(w_plus),
-        rebound_angle_deg=jnp.rad2deg(jnp.arctan2(safe_norm(v_plus[:2]), v_plus[2])),
+        **obs,
         velocity=v_plus,
         spin=w_plus,
         solution=sol,  # pyright: ignore[reportArgumentType]

@@ -147,21 +147,8 @@ def sphere_rebound(
                 raise ValueError(_domain_message(angle_deg, speed))
         else:
             angle_deg = eqx.error_if(angle_deg, outside, _DOMAIN_MESSAGE)
-    a = jnp.deg2rad(angle_deg)
-    dtype = jnp.result_type(a, speed, jnp.asarray(mass), jnp.asarray(radius))
-    if not jnp.issubdtype(dtype, jnp.floating):
-        dtype = jnp.result_type(float)
-    a = a.astype(dtype)
-    speed = speed.astype(dtype)
-    m = jnp.asarray(mass, dtype)
-    R = jnp.asarray(radius, dtype)
-    J = 0.4 * m * R * R if inertia is None else jnp.asarray(inertia, dtype)
-    if spin is None:
-        w = jnp.zeros(3, dtype)
-    elif planar:
-        w = jnp.zeros(3, dtype).at[1].set(jnp.asarray(spin, dtype))
-    else:
-        w = jnp.asarray(spin, dtype)
+    a, speed, m, R, J, w = sphere_inputs(angle_deg, speed, mass, radius, inertia, spin)
+    dtype = a.dtype
     if particle:
         w = jnp.zeros(3, dtype)
     grazing = angle_deg == 90  # cos(pi / 2) is 6e-17 in floating point: exactly no impact
@@ -180,22 +167,7 @@ def sphere_rebound(
         C = jnp.diag(jnp.stack([k_t, k_t, 1.0 / m]))
         sol = solve(C, V, mu=mu, rule=rule, **solve_options)
         I = sol.impulse
-    v_plus = v + I / m
-    if particle:
-        w_plus = w
-        T_minus = 0.5 * m * jnp.dot(v, v)
-    else:
-        w_plus = w + jnp.stack([R * I[1], -R * I[0], jnp.zeros((), dtype)]) / J
-        T_minus = 0.5 * m * jnp.dot(v, v) + 0.5 * J * jnp.dot(w, w)
-    vn_minus = v[2]
-    normal_cor = -v_plus[2] / vn_minus
-    vt_minus = v[:2]
-    speed_t = safe_norm(vt_minus)
-    has_t = speed_t > 0
-    along = safe_div(jnp.dot(v_plus[:2], vt_minus), speed_t * speed_t, has_t, jnp.nan)
-    loss = -sol.energy_change / T_minus
-    spin_out = safe_norm(w_plus)
-    angle_out = jnp.rad2deg(jnp.arctan2(safe_norm(v_plus[:2]), v_plus[2]))
+    obs, v_plus, w_plus = rebound_observables(v, w, I, sol.energy_change, m, R, J, particle)
     if not throw:
         code = jnp.where(
             outside,
@@ -210,12 +182,51 @@ def sphere_rebound(
         return jnp.where(unmeasured, jnp.nan, x)
 
     return SphereRebound(
-        normal_cor=measured(normal_cor),
-        tangential_cor=measured(along),
-        loss_coefficient=measured(loss),
-        rebound_spin_rad_s=measured(spin_out),
-        rebound_angle_deg=measured(angle_out),
-        velocity=v_plus,
-        spin=w_plus,
-        solution=sol,
+        **{k: measured(x) for k, x in obs.items()}, velocity=v_plus, spin=w_plus, solution=sol
     )
+
+
+def sphere_inputs(angle_deg, speed, mass, radius, inertia, spin):
+    """A sphere's inputs in one floating dtype: the approach angle in radians, the speed, `m`, `R`,
+    `J` (default a solid sphere, `2/5 m R^2`) and the spin as a 3-vector (a scalar spin is about
+    `+y`). Shared by every contact model of a sphere on a plane (rigid or compliant)."""
+    a = jnp.deg2rad(jnp.asarray(angle_deg))
+    speed = jnp.asarray(speed)
+    dtype = jnp.result_type(a, speed, jnp.asarray(mass), jnp.asarray(radius))
+    if not jnp.issubdtype(dtype, jnp.floating):
+        dtype = jnp.result_type(float)
+    m = jnp.asarray(mass, dtype)
+    R = jnp.asarray(radius, dtype)
+    J = 0.4 * m * R * R if inertia is None else jnp.asarray(inertia, dtype)
+    if spin is None:
+        w = jnp.zeros(3, dtype)
+    elif jnp.ndim(spin) == 0:
+        w = jnp.zeros(3, dtype).at[1].set(jnp.asarray(spin, dtype))
+    else:
+        w = jnp.asarray(spin, dtype)
+    return a.astype(dtype), speed.astype(dtype), m, R, J, w
+
+
+def rebound_observables(v, w, I, energy_change, m, R, J, particle: bool = False):
+    """What an experiment measures of a sphere (centre velocity `v`, spin `w` before the impact)
+    that receives the impulse `I` at its contact point `r = (0, 0, -R)` (the module docstring's
+    definitions): the five observables by name, and the centre's velocity and the spin after it.
+    Shared by every contact model of a sphere on a plane (rigid or compliant)."""
+    z = jnp.zeros((), v.dtype)
+    v_plus = v + I / m
+    if particle:
+        w_plus = w
+        T_minus = 0.5 * m * jnp.dot(v, v)
+    else:
+        w_plus = w + jnp.stack([R * I[1], -R * I[0], z]) / J
+        T_minus = 0.5 * m * jnp.dot(v, v) + 0.5 * J * jnp.dot(w, w)
+    speed_t = safe_norm(v[:2])
+    along = safe_div(jnp.dot(v_plus[:2], v[:2]), speed_t * speed_t, speed_t > 0, jnp.nan)
+    obs = {
+        "normal_cor": -v_plus[2] / v[2],
+        "tangential_cor": along,
+        "loss_coefficient": -energy_change / T_minus,
+        "rebound_spin_rad_s": safe_norm(w_plus),
+        "rebound_angle_deg": jnp.rad2deg(jnp.arctan2(safe_norm(v_plus[:2]), v_plus[2])),
+    }
+    return obs, v_plus, w_plus
