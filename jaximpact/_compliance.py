@@ -94,7 +94,7 @@ from jaxtyping import Array, ArrayLike, Bool, Float, Int
 from ._closed_form import safe_div, safe_norm, safe_sqrt
 from ._observables import SphereRebound, rebound_observables, sphere_inputs
 from ._restitution import RULE_KINDS, AbstractRule, RuleSpec, Stronge, _is_concrete
-from ._slip_ode import _KeepStepStart, _steppable
+from ._slip_ode import _KeepStepStart, _steppable, polish_event
 
 # --------------------------------------------------------------------------------------------------
 # Compliance models
@@ -549,24 +549,10 @@ def _phase(y0, s0, ph, active, p, opts: _Options):
 
 
 def _polish(term, solver, sol, args, ran):
-    """The state at the event, re-stepped with the solver from the start of the last accepted step
-    to the event's time (found by bisection on the dense output), then moved by one Newton step of
-    the event's condition along the vector field onto its root, as the rigid slip phase does
-    (`_slip_ode._polish`): the state read from the dense output is 10-50 rtol off (measured, the
-    Hertz and linear laws against scipy), the re-stepped one about rtol. The Newton step is linear in
-    the (stopped) bisection time, so the derivative is the implicit-function one."""
-    y_dense = sol.ys[-1]
-    s_dense = sol.ts[-1]
-    _, t_k, y_k, state_k = sol.solver_state
-    s_e = jax.lax.stop_gradient(s_dense)
-    t_k = jax.lax.stop_gradient(t_k)
-    y_acc, *_ = solver.step(term, t_k, s_e, y_k, args, state_k, False)
-    f = _vector_field(s_e, y_acc, args)
-    g, dg = jax.jvp(lambda y: _first_of(None, y, args), (y_acc,), (f,))
-    ds = safe_div(-g, dg, dg > 0, 0.0).astype(y_acc.dtype)  # conditions are in the default dtype
-    # where the slope nearly vanishes (a near-double root) the re-stepped state is kept as it is
-    ds = jnp.where(jnp.abs(ds) <= 1e-3 * (s_e - t_k), ds, 0.0)
-    return jnp.where(ran, y_acc + f * ds, y_dense), jnp.where(ran, s_e + ds, s_dense)
+    # As the rigid slip phase does: read from the dense output the state at an event was 10-50 rtol
+    # off (measured, the Hertz and linear laws against scipy), re-stepped and moved onto the root
+    # about rtol.
+    return polish_event(term, solver, sol, args, ran, _vector_field, _first_of)
 
 
 def _solve_scaled(c, v, mu, kappa, eta, m, opts: _Options):

@@ -268,28 +268,34 @@ def _stage(y0, a, active, Cn, vn, mu, opts: OdeOptions) -> StageResult:
     return StageResult(y, hit, stick, steps, jnp.asarray(failed, jnp.int32))
 
 
-def _polish(term, solver, sol, args, ran):
+def polish_event(term, solver, sol, args, ran, vector_field, condition):
     """The state at the event, re-stepped from the start of the last accepted step to the event's
     time (which the bisection found on the dense output), then moved by one Newton step of the event
-    condition along the vector field onto the condition's root on the accurate trajectory.
+    `condition` along `vector_field` onto the condition's root on the accurate trajectory. Returns
+    the state and the time there. Shared by every event-terminated solve of the package (the slip
+    phase here, the compliant contact's phases): a dense output is less accurate than its steps.
 
     The Newton step is linear in the (stopped) bisection time, so the derivative of the result is the
     implicit-function one, `-(dh/dtheta) / (dh/ds)`, whichever time the bisection returned.
     """
     y_dense = sol.ys[-1]
+    s_dense = sol.ts[-1]
     _, t_k, y_k, state_k = sol.solver_state
-    s_e = jax.lax.stop_gradient(sol.ts[-1])
+    s_e = jax.lax.stop_gradient(s_dense)
     t_k = jax.lax.stop_gradient(t_k)
     y_acc, *_ = solver.step(term, t_k, s_e, y_k, args, state_k, False)
-    f = _vector_field(s_e, y_acc, args)
-    g, dg = jax.jvp(lambda y: _first_of(None, y, args), (y_acc,), (f,))
+    f = vector_field(s_e, y_acc, args)
+    g, dg = jax.jvp(lambda y: condition(None, y, args), (y_acc,), (f,))
     # The correction is the dense output's error divided by the condition's slope: tiny next to the
     # step. Where the slope nearly vanishes (a near-double root, an event at the step's very start)
     # the re-stepped state is kept as it is.
     ds = safe_div(-g, dg, dg > 0, 0.0).astype(y_acc.dtype)  # conditions are in the default dtype
     ds = jnp.where(jnp.abs(ds) <= 1e-3 * (s_e - t_k), ds, 0.0)
-    y_new = y_acc + f * ds
-    return jnp.where(ran, y_new, y_dense)
+    return jnp.where(ran, y_acc + f * ds, y_dense), jnp.where(ran, s_e + ds, s_dense)
+
+
+def _polish(term, solver, sol, args, ran):
+    return polish_event(term, solver, sol, args, ran, _vector_field, _first_of)[0]
 
 
 def _close_sliver(y, Cn, vn, mu):
