@@ -53,15 +53,20 @@ def _pad(*arrays):
     return [np.asarray(a)[idx] for a in arrays], n
 
 
-def _angle(cases, dtype=jnp.float64, opts=None):
-    opts = AngleOptions() if opts is None else opts
-    (Cs, vs, mus, kinds, coefs), n = _pad(
+def _columns(cases):
+    """The cases `(C, v, mu, rule name, coefficient)` as columns padded to the compiled batch."""
+    return _pad(
         np.stack([c[0] for c in cases]),
         np.stack([c[1] for c in cases]),
         np.array([c[2] for c in cases]),
         np.array([KIND[c[3]] for c in cases]),
         np.array([c[4] for c in cases]),
     )
+
+
+def _angle(cases, dtype=jnp.float64, opts=None):
+    opts = AngleOptions() if opts is None else opts
+    (Cs, vs, mus, kinds, coefs), n = _columns(cases)
     sol, hard = _compiled()(
         jnp.asarray(Cs, dtype),
         jnp.asarray(vs, dtype),
@@ -83,13 +88,7 @@ def _ode_batch():
 
 
 def _ode(cases):
-    (Cs, vs, mus, kinds, coefs), n = _pad(
-        np.stack([c[0] for c in cases]),
-        np.stack([c[1] for c in cases]),
-        np.array([c[2] for c in cases]),
-        np.array([KIND[c[3]] for c in cases]),
-        np.array([c[4] for c in cases]),
-    )
+    (Cs, vs, mus, kinds, coefs), n = _columns(cases)
     sol = _ode_batch()(*(jnp.asarray(x) for x in (Cs, vs, mus, kinds, coefs)))
     return jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], sol)
 
@@ -254,13 +253,7 @@ def test_energy_never_above_its_start():
 
 def test_gradients_match_finite_differences():
     cases = _turning_cases(4, seed=12)
-    (Cs, vs, mus, kinds, coefs), n = _pad(
-        np.stack([c[0] for c in cases]),
-        np.stack([c[1] for c in cases]),
-        np.array([c[2] for c in cases]),
-        np.array([KIND[c[3]] for c in cases]),
-        np.array([c[4] for c in cases]),
-    )
+    (Cs, vs, mus, kinds, coefs), n = _columns(cases)
     args = [jnp.asarray(x) for x in (Cs, vs, mus, kinds, coefs)]
     gC, gv, gmu, gk = (np.asarray(g) for g in _compiled(grad=True)(*args, AngleOptions()))
     assert all(np.all(np.isfinite(g)) for g in (gC, gv, gmu, gk))
