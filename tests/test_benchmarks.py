@@ -15,6 +15,7 @@ RUN = ROOT / "benchmarks" / "run.py"
 
 
 @pytest.mark.skipif(not RUN.exists(), reason="benchmarks/ not present")
+@pytest.mark.integration
 def test_benchmark_harness_smoke(tmp_path):
     env = dict(os.environ, PYTHONHASHSEED="0")
     proc = subprocess.run(

@@ -140,6 +140,7 @@ def test_bad_arguments_one_line_error(argv, phrase, capsys):
     assert phrase in err and "\n" not in err and "Traceback" not in err
 
 
+@pytest.mark.integration
 def test_console_script_runs():
     r = subprocess.run(
         [

@@ -293,6 +293,7 @@ def _command(*argv, env):
     )
 
 
+@pytest.mark.integration
 def test_the_command_caches_its_compiled_programs(tmp_path):
     # The real entry point: negative values parse (the paper's rod mirrored: t -> -t), the solve's
     # program (compiled without host callbacks, which JAX cannot store) lands in the cache

@@ -79,6 +79,7 @@ def test_committed_outputs(name):
 
 
 @pytest.mark.notebook
+@pytest.mark.integration
 @pytest.mark.parametrize("name", EXPECTED, ids=lambda n: n[:2])
 def test_notebook_executes(name):
     nbformat = pytest.importorskip("nbformat")

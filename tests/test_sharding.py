@@ -64,6 +64,7 @@ SCRIPT = textwrap.dedent(
 ).replace("TABLE", repr(TABLE).replace("nan", "float('nan')"))
 
 
+@pytest.mark.integration
 def test_four_simulated_devices(tmp_path):
     import json
 
