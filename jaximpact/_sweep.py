@@ -89,16 +89,17 @@ _SUCCESS = STATUS_NAMES.index("successful")
 _NO_IMPACT = STATUS_NAMES.index("no_impact")
 _CATEGORIES = {"rule": None, "status": STATUS_NAMES, "regime": REGIMES}
 _SOLVE_OPTIONS = ("rtol", "atol", "solver", "max_steps", "stick_tol", "path", "adjoint")
-# Each device evaluates its part of a chunk in tiles of a fixed number of rows (`lax.map` over tiles
-# of `vmap`): XLA then compiles one tile shape whatever the chunk size, so the chunk size cannot
-# change a result, and the temporaries (bounded by one tile) stay in cache.
+# Each device's part of a chunk is a whole number of tiles of this many rows, evaluated as one vmap
+# over (devices, tiles, tile): the inner dimension of XLA's loops is always a tile, so no row falls
+# in a loop's remainder and the chunk size cannot change a result (see `_Kernel`).
 _TILE_CF = 1024
 # Rows that go through diffrax run one tile of this size per device (the vmapped while loop runs
 # until the slowest row of its tile).
 _TILE_ODE = 128
-# Estimated XLA temporaries per row of a tile (generous); the compiled program's own memory analysis
-# is checked against the budget after compilation.
-_TEMP_BYTES_PER_TILE_ROW = 8192
+# Estimated XLA temporaries per row of a chunk (a fused closed-form kernel needs little more than the
+# grid's columns it computes); the compiled program's own memory analysis is checked against the
+# budget after compilation, and the chunk shrunk where the temporaries are larger.
+_TEMP_BYTES_PER_ROW = 256
 # Chunks larger than this gain nothing and make the progress bar coarse.
 _MAX_CHUNK_ROWS = 2**19
 
@@ -439,9 +440,26 @@ class _Inputs:
             self.n = 1
         self.swept = tuple((grid or table or {}).keys())
 
-    def take(self, start: int, stop: int) -> dict[str, np.ndarray]:
-        """Rows `[start, stop)` of every input (constants broadcast), in the sweep's dtype."""
-        return self.take_index(np.arange(start, stop, dtype=np.int64))
+    def take(self, start: int, stop: int, names=None) -> dict[str, np.ndarray]:
+        """Rows `[start, stop)` of every input (constants broadcast), or of the swept inputs
+        `names`, in the sweep's dtype."""
+        if self.table is not None:  # a slice, not a gather
+            n = stop - start
+            out = {
+                k: np.asarray(v[start:stop], self.dtype)
+                for k, v in self.table.items()
+                if names is None or k in names
+            }
+            out.update(
+                {
+                    k: np.broadcast_to(v, (n,) + v.shape)
+                    for k, v in self.consts.items()
+                    if names is None or k in names
+                }
+            )
+            return out
+        out = self.take_index(np.arange(start, stop, dtype=np.int64))
+        return out if names is None else {k: out[k] for k in names}
 
     def take_index(self, index: np.ndarray) -> dict[str, np.ndarray]:
         out = {}
@@ -623,48 +641,188 @@ class _Placement:
         }
 
 
-class _Kernel:
-    """One compiled program for a chunk: the batch axis sharded over the placement's mesh (`jit` with
-    shardings, not `shard_map`, which fails around diffrax events), and each device's rows evaluated
-    in tiles of `tile` rows (`lax.map` over tiles of `vmap` of the row function)."""
+@dataclasses.dataclass(frozen=True)
+class _Feed:
+    """Where a compiled chunk program finds its input rows.
 
-    def __init__(self, row_fn, key, placement: _Placement, chunk: int, tile: int):
+    - `grid`: the grid axes (C order) whose values the program computes on the devices from the
+      row index: the host sends one scalar per chunk, not columns, and the axes' values once.
+    - `batched`: the columns sent per chunk, sharded over the devices (a table's columns, a grid's
+      when its row index does not fit the index type, the rows gathered for the ODE path).
+    - `consts`: the constant inputs, replicated (scalars, or one `C` for every row).
+    - `echo`: return the grid columns computed on the devices too (`_in_<name>`): for a file, which
+      holds the inputs, and for the ODE path, which is fed the rows it integrates.
+    - `count`: return the rows per status code over the chunk's rows (padding excluded), counted on
+      the devices, one count vector per device.
+    """
+
+    grid: tuple[str, ...] = ()
+    batched: tuple[str, ...] = ()
+    consts: tuple[str, ...] = ()
+    echo: bool = False
+    count: bool = False
+
+
+def _grid_columns(idx, c, names):
+    """The grid's columns at the row indices `idx` (C order, the last axis fastest): axis `j`'s
+    coordinate is the index's digit in the mixed radix of the axis lengths `c["_grid_len"]`, its
+    value a gather from the padded axis `c["_grid_<name>"]` (an exact copy: no arithmetic on the
+    values, so a row gets the bits it gets from the host)."""
+    lengths = c["_grid_len"]
+    out = {}
+    q = idx
+    for j in reversed(range(len(names))):
+        if j:
+            n = lengths[j]
+            higher = q // n
+            coord, q = q - higher * n, higher
+        else:
+            coord = q  # the row index is clamped to the grid, so the slowest axis needs no modulus
+        out[names[j]] = c[f"_grid_{names[j]}"][coord]
+    return out
+
+
+def _primitives(jaxpr, seen=None) -> set[str]:
+    """The names of the primitives of a jaxpr and of every jaxpr nested in its equations."""
+    seen = set() if seen is None else seen
+    for eqn in jaxpr.eqns:
+        seen.add(eqn.primitive.name)
+        for value in eqn.params.values():
+            for sub in value if isinstance(value, (tuple, list)) else (value,):
+                inner = getattr(sub, "jaxpr", sub)
+                if hasattr(inner, "eqns"):
+                    _primitives(inner, seen)
+    return seen
+
+
+def _has_dot(row_fn, x_abs) -> bool:
+    """Whether the row function has a matrix product (`dot_general`). Under `vmap` it becomes a
+    batched `dot`, which XLA evaluates with code chosen by the batch's size, so that a row's last
+    bits may depend on the chunk size: such a row function runs in tiles of a fixed shape. One
+    without is elementwise work that XLA fuses into loops computing every row alike, whatever the
+    shape (see `_Kernel`)."""
+    jaxpr = jax.make_jaxpr(jax.vmap(row_fn, in_axes=(0, None)))(x_abs, {})
+    return "dot_general" in _primitives(jaxpr.jaxpr)
+
+
+class _Kernel:
+    """One compiled program for a chunk of rows: the batch axis sharded over the placement's mesh
+    (`jit` with shardings, not `shard_map`, which fails around diffrax events). Each device's rows
+    are a whole number of tiles of `tile` rows, evaluated as one `vmap` over `(devices, tiles,
+    tile)`: XLA fuses the row function into loops over that shape (one pass over the rows, no
+    per-tile loop), the inner dimension is always `tile` rows, a multiple of any vector width, and
+    XLA's loops are split between threads along the outer dimensions only, so every row is computed
+    by the same vectorised code whatever the chunk size, the number of devices or the row's position
+    (tested: results identical bit for bit across chunk sizes, devices and processes).
+
+    Called as `kernel(start, x, c)`: `start` the chunk's first row (a replicated integer scalar),
+    `x` the batched columns, `c` the replicated constants (with `_rows`, the number of input rows,
+    and the grid's axes); returns `(outputs, counts)`, `counts` an `(n_devices, n_status)` array
+    or None (see `_Feed`)."""
+
+    def __init__(
+        self, row_fn, key, placement: _Placement, chunk: int, tile: int, feed: _Feed, tiled=True
+    ):
         if chunk % (placement.n * tile):
             raise AssertionError("a chunk is a whole number of tiles per device")
+        self.tiled = tiled
         self.row_fn = row_fn
         self.key = key
         self.placement = placement
         self.chunk = chunk
         self.tile = tile
+        self.feed = feed
         self.compile_s = 0.0
         self.memory = None
         self._compiled = None
 
     def _program(self):
-        p, chunk, tile = self.placement, self.chunk, self.tile
+        p, chunk, tile, feed = self.placement, self.chunk, self.tile, self.feed
         n = p.n
-        k = chunk // (n * tile)
-        split_sharding = jax.sharding.NamedSharding(p.mesh, jax.sharding.PartitionSpec("batch"))
-        rows = jax.vmap(jax.vmap(self.row_fn, in_axes=(0, None)), in_axes=(0, None))
+        per = chunk // n  # rows per device
+        k = per // tile
+        n_status = len(STATUS_NAMES)
+        in_c = (0, None)
+        batch = jax.sharding.PartitionSpec("batch")
+
+        def rows_of(rows, idx, x, c):
+            """The outputs (and status counts) of rows `idx`, `x` of shape (..., k, tile)."""
+            rows_in = dict(x)
+            if feed.grid:
+                # padding rows repeat the last row (dropped afterwards, not counted)
+                rows_in.update(_grid_columns(jnp.minimum(idx, c["_rows"] - 1), c, feed.grid))
+            out = rows(rows_in, {name: c[name] for name in feed.consts})
+            if feed.echo:
+                out.update({f"_in_{name}": rows_in[name] for name in feed.grid})
+            counts = None
+            if feed.count:
+                status = out["status"]
+                codes = jnp.arange(n_status, dtype=status.dtype)
+                hit = (status[..., None] == codes) & (idx < c["_rows"])[..., None]
+                # over the rows of each device: (..., n_status), the leading axis the device's
+                counts = jnp.sum(hit, axis=(-3, -2) if not self.tiled else -2, dtype=jnp.int32)
+            return out, counts
+
+        if not self.tiled:
+            # One program per device (`shard_map`): each device's program is the same whatever the
+            # number of devices, so the partitioning cannot change how XLA compiles a row.
+            rows = jax.vmap(jax.vmap(self.row_fn, in_axes=in_c), in_axes=in_c)
+
+            def local(start, x, c):
+                first = start + jax.lax.axis_index("batch").astype(start.dtype) * per
+                idx = (first + jnp.arange(per, dtype=start.dtype)).reshape(k, tile)
+                xt = {name: v.reshape((k, tile) + v.shape[1:]) for name, v in x.items()}
+                out, counts = rows_of(rows, idx, xt, c)
+                out = {name: v.reshape((per,) + v.shape[2:]) for name, v in out.items()}
+                return out, None if counts is None else counts[None]
+
+            return jax.shard_map(
+                local,
+                mesh=p.mesh,
+                in_specs=(jax.sharding.PartitionSpec(), batch, jax.sharding.PartitionSpec()),
+                out_specs=(batch, batch),
+            )
+
+        # Tiles one after the other (`lax.map` over tiles of `vmap`), `jit` with shardings
+        # (`shard_map` fails around diffrax's events).
+        rows = jax.vmap(jax.vmap(self.row_fn, in_axes=in_c), in_axes=in_c)
 
         def split(a):  # (chunk, ...) -> (k, n, tile, ...): device d holds [:, d]
             a = a.reshape((n, k, tile) + a.shape[1:])
-            a = jax.lax.with_sharding_constraint(a, split_sharding)
+            a = jax.lax.with_sharding_constraint(a, p.batch)
             return jnp.moveaxis(a, 1, 0)
 
         def join(a):
             return jnp.moveaxis(a, 0, 1).reshape((chunk,) + a.shape[3:])
 
-        def program(x, c):
-            tiles = jax.tree.map(split, x)
-            out = jax.lax.map(lambda xt: rows(xt, c), tiles)
-            return jax.tree.map(join, out)
+        def program(start, x, c):
+            tiles = (split(start + jnp.arange(chunk, dtype=start.dtype)), jax.tree.map(split, x))
+            out, counts = jax.lax.map(lambda t: rows_of(rows, t[0], t[1], c), tiles)
+            counts = None if counts is None else jnp.sum(counts, axis=0)
+            return jax.tree.map(join, out), counts
 
         return program
 
-    def compile(self, x_spec: dict, c_spec: dict) -> "_Kernel":
+    def compile(self, start_dtype, x_spec: dict, c_spec: dict) -> "_Kernel":
+        """Compile for `start` of `start_dtype`, batched columns `x_spec` and constants `c_spec`
+        (name -> (per-row or full shape, dtype)), or take the program from the cache."""
         p = self.placement
-        ckey = None if self.key is None else (self.key, self.chunk, self.tile, p.key)
+        spec = lambda d: tuple(sorted((k, tuple(s), str(t)) for k, (s, t) in d.items()))  # noqa: E731
+        ckey = (
+            None
+            if self.key is None
+            else (
+                self.key,
+                self.chunk,
+                self.tile,
+                p.key,
+                self.feed,
+                self.tiled,
+                str(np.dtype(start_dtype)),
+                spec(x_spec),
+                spec(c_spec),
+            )
+        )
         cached = _cache_get(ckey)
         if cached is not None:
             self._compiled, self.memory = cached
@@ -672,15 +830,19 @@ class _Kernel:
         t0 = time.perf_counter()
         f = jax.jit(
             self._program(),
-            in_shardings=(p.batch, p.replicated),
-            out_shardings=p.batch,
+            in_shardings=(p.replicated, p.batch, p.replicated),
+            out_shardings=(p.batch, p.batch),
         )
+        s = jax.ShapeDtypeStruct((), start_dtype, sharding=p.replicated)
         x = {
-            k: jax.ShapeDtypeStruct((self.chunk,) + s, d, sharding=p.batch)
-            for k, (s, d) in x_spec.items()
+            k: jax.ShapeDtypeStruct((self.chunk,) + tuple(sh), d, sharding=p.batch)
+            for k, (sh, d) in x_spec.items()
         }
-        c = {k: jax.ShapeDtypeStruct(s, d, sharding=p.replicated) for k, (s, d) in c_spec.items()}
-        self._compiled = f.lower(x, c).compile()
+        c = {
+            k: jax.ShapeDtypeStruct(tuple(sh), d, sharding=p.replicated)
+            for k, (sh, d) in c_spec.items()
+        }
+        self._compiled = f.lower(s, x, c).compile()
         self.compile_s = time.perf_counter() - t0
         try:
             ma = self._compiled.memory_analysis()
@@ -690,9 +852,9 @@ class _Kernel:
         _cache_put(ckey, (self._compiled, self.memory))
         return self
 
-    def __call__(self, x_dev, c_dev):
+    def __call__(self, start, x_dev, c_dev):
         assert self._compiled is not None, "compile() first"
-        return self._compiled(x_dev, c_dev)
+        return self._compiled(start, x_dev, c_dev)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -1118,13 +1280,62 @@ class _Plan:
 
     @property
     def x_spec(self) -> dict:
-        """Every input, swept or constant, is a batched column of the compiled program: its
-        signature then depends only on which inputs the scene has, not on which are swept."""
+        """Every input's per-row shape and dtype: the arguments of the row function."""
         return {k: (s, self.dtype) for k, s in sorted(self.inputs.shapes.items())}
 
-    @property
-    def c_spec(self) -> dict:
-        return {}
+    def index_dtype(self, chunk: int):
+        """The integer type of the row index in the compiled program (int32 where it fits), or
+        None where it needs 64 bits that JAX does not have (then the host feeds the grid)."""
+        if self.inputs.n + chunk < 2**31:
+            return np.dtype(np.int32)
+        return np.dtype(np.int64) if jax.config.read("jax_enable_x64") else None
+
+    def feed(self, mode: str, chunk: int, echo: bool = False, tiled: bool = False) -> _Feed:
+        """How the program of `mode` (`cf` or `ode`) gets its rows (see `_Feed`). A grid is
+        computed on the devices; a table's columns, and the rows of the ODE path, are sent.
+
+        The constants are replicated scalars, except in a `tiled` program (one with matrix
+        products, see `_has_dot`) and the ODE path's, which get them as batched columns like the
+        swept inputs: a matrix product of a constant (`C` of a sphere of constant mass and radius)
+        is one matrix product over all rows, which XLA evaluates by blocks that depend on how
+        the rows are split over the devices (measured: the last bit of `coef_stronge` changed
+        between one and two devices), while a batched column keeps it one product per row."""
+        inputs = self.inputs
+        swept, consts = tuple(sorted(inputs.swept)), tuple(sorted(inputs.consts))
+        if mode != "cf":
+            return _Feed(batched=tuple(sorted(swept + consts)))
+        count = "status" in (self.outputs if self.outputs is not None else self.available)
+        batched = tuple(sorted(consts)) if tiled else ()
+        consts = () if tiled else consts
+        if inputs.grid is not None and self.index_dtype(chunk) is not None:
+            return _Feed(
+                grid=tuple(inputs.grid), batched=batched, consts=consts, echo=echo, count=count
+            )
+        return _Feed(batched=tuple(sorted(swept + batched)), consts=consts, count=count)
+
+    def specs(self, feed: _Feed, constants: dict) -> tuple[dict, dict]:
+        """The (shape, dtype) of the batched columns (per row) and of the replicated arguments
+        `constants` of a program fed by `feed`: what `_Kernel.compile` takes."""
+        x_spec = {k: (self.inputs.shapes[k], self.dtype) for k in feed.batched}
+        c_spec = {k: (np.shape(v), np.asarray(v).dtype) for k, v in constants.items()}
+        return x_spec, c_spec
+
+    def constants(self, feed: _Feed, index_dtype) -> dict[str, np.ndarray]:
+        """The replicated arguments of a program fed by `feed`: the constant inputs, the number of
+        input rows `_rows` and, for a grid computed on the devices, its axis lengths `_grid_len`
+        and each axis's values `_grid_<name>`, padded to a power of two (at least 16) so that
+        grids of similar sizes share one compiled program."""
+        inputs = self.inputs
+        c = {k: inputs.consts[k] for k in feed.consts}
+        c["_rows"] = np.asarray(inputs.n, index_dtype)
+        if feed.grid:
+            assert inputs.grid is not None  # a feed computes a grid only for a grid sweep
+            c["_grid_len"] = np.asarray(inputs.grid_shape, index_dtype)
+            for k in feed.grid:
+                v = np.asarray(inputs.grid[k], self.dtype)
+                pad = np.zeros((_next_pow2(max(len(v), 16)) - len(v),) + v.shape[1:], v.dtype)
+                c[f"_grid_{k}"] = np.concatenate([v, pad])
+        return c
 
     @property
     def partition(self) -> bool:
@@ -1166,7 +1377,6 @@ class _Plan:
             tuple(sorted(self.static.items())),
             tuple(opts),
             spec(self.x_spec),
-            spec(self.c_spec),
             self.outputs,
         )
 
@@ -1373,18 +1583,19 @@ def _chunking(
 ):
     """Rows per chunk from the memory budget (or `chunk_size`): a multiple of the devices' tiles."""
     n_total = plan.inputs.n * len(plan.rules)
-    io_bytes = 2 * in_bytes_row + 3 * sum(out_bytes_row.values())  # host and device copies
+    # host and device copies of the inputs sent and of the outputs (two chunks in flight)
+    io_bytes = 2 * in_bytes_row + 3 * sum(out_bytes_row.values())
     kept_bytes = n_total * sum(out_bytes_row[k] for k in kept)
     unit = placement.n * _TILE_CF  # the smallest chunk
-    temp_bytes = unit * _TEMP_BYTES_PER_TILE_ROW
-    chunk_budget = budget - kept_bytes - temp_bytes
+    per_row = io_bytes + _TEMP_BYTES_PER_ROW
+    chunk_budget = budget - kept_bytes
     if chunk_size is not None:
         if int(chunk_size) < 1:
             raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
         chunk = -(-int(chunk_size) // unit) * unit
         return chunk, io_bytes, kept_bytes, chunk_budget
-    if chunk_budget < unit * io_bytes:
-        chunk_mb = (unit * io_bytes + temp_bytes) / 1e6
+    if chunk_budget < unit * per_row:
+        chunk_mb = unit * per_row / 1e6
         if streaming:
             need = (
                 f"keeping {len(kept)} output columns in memory needs about "
@@ -1410,7 +1621,7 @@ def _chunking(
             f"the memory budget of {budget} bytes (memory_budget_bytes=; --memory-budget on the "
             f"command line) is too small: {need}; {fix}"
         )
-    max_tiles = max(min(chunk_budget // io_bytes, _MAX_CHUNK_ROWS) // unit, 1)
+    max_tiles = max(min(chunk_budget // per_row, _MAX_CHUNK_ROWS) // unit, 1)
     # A power of two of tiles, so that sweeps of similar sizes share one compiled program.
     tiles = _next_pow2(-(-plan.inputs.n // unit))
     return int(min(tiles, max_tiles)) * unit, io_bytes, kept_bytes, chunk_budget
@@ -1635,44 +1846,61 @@ def sweep(
 
     # The outputs' shapes, abstractly (no compilation).
     x_abs = {k: jax.ShapeDtypeStruct((8,) + s, d) for k, (s, d) in plan.x_spec.items()}
-    c_abs = {k: jax.ShapeDtypeStruct(s, d) for k, (s, d) in plan.c_spec.items()}
-    out_spec = jax.eval_shape(jax.vmap(plan.row(plan.rules[0]), in_axes=(0, None)), x_abs, c_abs)
+    out_spec = jax.eval_shape(jax.vmap(plan.row(plan.rules[0]), in_axes=(0, None)), x_abs, {})
     out_bytes_row = {
         k: int(np.dtype(v.dtype).itemsize * np.prod(v.shape[1:], dtype=np.int64))
         for k, v in out_spec.items()
     }
-    in_bytes_row = sum(
-        int(np.prod(s, dtype=np.int64)) * plan.dtype.itemsize for s, _ in plan.x_spec.values()
-    )
+    ndev = placement.n
+    unit = ndev * _TILE_CF
+    # Every process compiles the same program, so `echo` depends on `out`, not on who writes.
+    echo = out is not None or plan.partition
+    bound = max(_MAX_CHUNK_ROWS, unit) if chunk_size is None else -(-int(chunk_size) // unit) * unit
+    # One program form for every rule (their row functions differ in the rule only).
+    tiled = any(_has_dot(plan.row(rn), x_abs) for rn in plan.rules)
+    feed = plan.feed("cf", max(bound, 1), echo, tiled)
+    row_bytes = {k: int(np.prod(plan.inputs.shapes[k], dtype=np.int64)) for k in plan.x_spec}
+    in_bytes_row = sum(row_bytes[k] for k in feed.batched) * plan.dtype.itemsize
+    echo_bytes_row = sum(row_bytes[k] for k in feed.grid) * plan.dtype.itemsize if echo else 0
     kept_total = plan.inputs.n * len(plan.rules) * sum(out_bytes_row[k] for k in kept)
     estimates = _check_size(plan, out, out_kind, cols, kept, out_spec, kept_total, force)
     chunk, io_bytes, kept_bytes, chunk_budget = _chunking(
-        plan, placement, kept, budget, chunk_size, out_bytes_row, in_bytes_row, out is not None
+        plan,
+        placement,
+        kept,
+        budget,
+        chunk_size,
+        out_bytes_row,
+        in_bytes_row + echo_bytes_row,
+        out is not None,
     )
-    ndev = placement.n
-    unit = ndev * _TILE_CF
+    index_dtype = plan.index_dtype(chunk)
+    consts = {"cf": plan.constants(feed, index_dtype)}
 
     def compiled(rn, mode, rows):
         tile = _TILE_CF if mode == "cf" else _TILE_ODE
-        k = _Kernel(plan.row(rn, mode), plan.kernel_key(rn, mode), placement, rows, tile)
-        return k.compile(plan.x_spec, plan.c_spec)
+        f = feed if mode == "cf" else plan.feed(mode, rows)
+        c = consts.setdefault(mode, plan.constants(f, index_dtype))
+        row = plan.row(rn, mode)
+        k = _Kernel(row, plan.kernel_key(rn, mode), placement, rows, tile, f, tiled or mode != "cf")
+        return k.compile(index_dtype, *plan.specs(f, c))
 
     first = compiled(plan.rules[0], "cf", chunk)
     t_compile = first.compile_s
     measured = None if first.memory is None else chunk * io_bytes + first.memory
-    if (
-        chunk_size is None
-        and first.memory is not None
-        and measured is not None
-        and measured > budget - kept_bytes
-    ):
-        # The estimate was too small for this program: shrink to what the budget allows.
-        room = budget - kept_bytes - first.memory
-        smaller = max(int(room // io_bytes) // unit * unit, unit)
-        if smaller < chunk:
-            chunk = smaller
-            first = compiled(plan.rules[0], "cf", chunk)
-            t_compile += first.compile_s
+    for _ in range(3):
+        if chunk_size is not None or measured is None or measured <= budget - kept_bytes:
+            break
+        # XLA's temporaries exceed the estimate: shrink the chunk to what the budget allows
+        # (the temporaries scale with the chunk's rows).
+        per_row = io_bytes + (first.memory or 0) / chunk
+        smaller = max(int((budget - kept_bytes) // per_row) // unit * unit, unit)
+        if smaller >= chunk:
+            break
+        chunk = smaller
+        first = compiled(plan.rules[0], "cf", chunk)
+        t_compile += first.compile_s
+        measured = None if first.memory is None else chunk * io_bytes + first.memory
     kernels = {plan.rules[0]: first}
     for rn in plan.rules[1:]:
         kernels[rn] = compiled(rn, "cf", chunk)
@@ -1680,7 +1908,19 @@ def sweep(
     ode_chunk = _TILE_ODE * ndev if plan.partition else 0
 
     run = _execute(
-        plan, placement, kernels, chunk, ode_chunk, compiled, cols, kept, out_spec, sink, progress
+        plan,
+        placement,
+        kernels,
+        chunk,
+        ode_chunk,
+        compiled,
+        cols,
+        kept,
+        out_spec,
+        sink,
+        progress,
+        consts,
+        index_dtype,
     )
     n_total = plan.inputs.n * len(plan.rules)
     info = {
@@ -1692,6 +1932,10 @@ def sweep(
         "memory_budget_bytes": budget,
         "bytes_per_row": io_bytes,
         "tile_rows": _TILE_CF,
+        # "fused": one vmap over each device's rows; "tiled": tiles one after the other (a row
+        # function with matrix products, see `_has_dot`)
+        "program": "tiled" if tiled else "fused",
+        "grid_on_device": bool(feed.grid),
         "measured_chunk_bytes": measured,
         "kept_bytes": kept_bytes,
         "compile_s": t_compile + run["compile_s"],
@@ -1718,31 +1962,57 @@ def sweep(
 
 
 def _execute(
-    plan, placement, kernels, chunk, ode_chunk, compiled, cols, kept, out_spec, sink, progress
+    plan,
+    placement,
+    kernels,
+    chunk,
+    ode_chunk,
+    compiled,
+    cols,
+    kept,
+    out_spec,
+    sink,
+    progress,
+    consts,
+    index_dtype,
 ):
-    """The chunk loop: one chunk is computed while the previous one is copied out (async dispatch)."""
+    """The chunk loop. Chunk `i + 1` is dispatched before chunk `i` is fetched (JAX dispatches
+    asynchronously), so the devices compute while the host copies a finished chunk into the
+    preallocated result columns (or writes it to the file). A grid's rows are computed on the
+    devices from the chunk's first row index, and the statuses counted there: per chunk the host
+    sends one scalar and receives the output columns."""
     inputs = plan.inputs
     n_in = inputs.n
     n_total = n_in * len(plan.rules)
     data = {k: np.empty((n_total,) + out_spec[k].shape[1:], out_spec[k].dtype) for k in kept}
-    c_dev = placement.put_replicated({})
+    c_dev = placement.put_replicated(consts["cf"])
     n_blocks = -(-n_in // chunk)
     jobs = [(ri, b) for ri in range(len(plan.rules)) for b in range(n_blocks)]
     bar_cls = _want_progress(progress, len(jobs))
     bar = bar_cls(total=len(jobs), desc="sweep", unit="chunk") if bar_cls is not None else None
     input_cols = _input_columns(inputs)
+    feed = kernels[plan.rules[0]].feed
     ode_kernels: dict = {}
+    ode_c: dict = {}
     counters = {"n_ode": 0, "compile_s": 0.0}
-    # Counted per chunk, so that a sweep streamed to a file reports them without keeping the column.
+    # Counted per chunk (on the devices), so that a sweep streamed to a file reports them without
+    # keeping the column.
     status_counts = np.zeros(len(STATUS_NAMES), np.int64)
+    n_status = len(STATUS_NAMES)
+    single = not placement.multiprocess
 
     def launch(job):
         ri, b = job
         start = b * chunk
         n = min(start + chunk, n_in) - start
-        x = inputs.take(start, start + n)
-        kern = kernels[plan.rules[ri]]
-        return ri, start, n, x, kern(placement.put_batch(_pad(x, chunk, n)), c_dev)
+        x = inputs.take(start, start + n, feed.batched) if feed.batched else {}
+        x_dev = placement.put_batch(_pad(x, chunk, n)) if x else {}
+        s_dev = placement.put_replicated({"start": np.asarray(start, index_dtype)})["start"]
+        out, counts = kernels[plan.rules[ri]](s_dev, x_dev, c_dev)
+        if single:  # start the copies to the host now (a no-op where the device is the CPU)
+            for v in out.values():
+                v.copy_to_host_async()
+        return ri, start, n, x, out, counts
 
     def ode_rows(rn, x, res):
         idx = np.nonzero(res.pop("_needs_ode"))[0]
@@ -1752,14 +2022,28 @@ def _execute(
         if kern is None:
             kern = ode_kernels[rn] = compiled(rn, "ode", ode_chunk)
             counters["compile_s"] += kern.compile_s
+        if "c" not in ode_c:
+            ode_c["c"] = placement.put_replicated(consts["ode"])
+            ode_c["start"] = placement.put_replicated({"s": np.asarray(0, index_dtype)})["s"]
         counters["n_ode"] += int(idx.size)
         res = {k: np.array(v) for k, v in res.items()}  # writable copies
+        if "status" in res:  # the closed form's statuses of these rows are replaced
+            status_counts[:] -= np.bincount(res["status"][idx].astype(np.int64), minlength=n_status)
         for j in range(0, idx.size, ode_chunk):
             sub = idx[j : j + ode_chunk]
-            xs = {k: v[sub] for k, v in x.items()}
-            r2 = placement.fetch(kern(placement.put_batch(_pad(xs, ode_chunk, sub.size)), c_dev))
+            xs = {
+                k: x[k][sub]
+                if k in x
+                else np.broadcast_to(inputs.consts[k], (sub.size,) + inputs.shapes[k])
+                for k in kern.feed.batched
+            }
+            x_dev = placement.put_batch(_pad(xs, ode_chunk, sub.size)) if xs else {}
+            r2, _ = kern(ode_c["start"], x_dev, ode_c["c"])
+            r2 = placement.fetch(r2)
             for k in res:
                 res[k][sub] = r2[k][: sub.size]
+        if "status" in res:
+            status_counts[:] += np.bincount(res["status"][idx].astype(np.int64), minlength=n_status)
         return res
 
     t0 = time.perf_counter()
@@ -1767,23 +2051,29 @@ def _execute(
         pending = launch(jobs[0]) if jobs else None
         for i in range(len(jobs)):
             assert pending is not None  # launched for job i before the loop or in the last round
-            ri, start, n, x, fut = pending
+            ri, start, n, x, fut, counts = pending
             pending = launch(jobs[i + 1]) if i + 1 < len(jobs) else None
-            res = {k: v[:n] for k, v in placement.fetch(fut).items()}
+            res = placement.fetch(fut)
             del fut
+            if counts is not None:
+                status_counts += placement.fetch({"c": counts})["c"].sum(axis=0)
+            if n < chunk:
+                res = {k: v[:n] for k, v in res.items()}
+            for name in feed.grid if feed.echo else ():
+                x[name] = res.pop(f"_in_{name}")
             if plan.partition:
                 res = ode_rows(plan.rules[ri], x, res)
-            if "status" in res:
-                status_counts += np.bincount(
-                    res["status"].astype(np.int64), minlength=len(STATUS_NAMES)
-                )
             off = ri * n_in + start
             for k in kept:
                 data[k][off : off + n] = res[k]
             if sink is not None:
                 block = {}
                 for cname, name, comp in input_cols:
-                    v = x[name]
+                    v = (
+                        x[name]
+                        if name in x
+                        else np.broadcast_to(inputs.consts[name], (n,) + inputs.shapes[name])
+                    )
                     block[cname] = v if comp is None else v.reshape(n, -1)[:, comp]
                 block["rule"] = np.full(n, ri, np.int8)
                 block.update({k: res[k] for k in cols})

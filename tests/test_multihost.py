@@ -1,5 +1,6 @@
 """Two processes on 127.0.0.1 (`jax.distributed.initialize`), one CPU device each: both make the same
-`sweep` call; each feeds the rows of its own device (`jax.make_array_from_process_local_data`), and
+`sweep` call; a grid's rows are computed on the devices from the row index (its axes are not
+sent), a table's are fed by each process for its own device (`jax.make_array_from_process_local_data`), and
 both receive the gathered result, identical to the single-process run. This is how a sweep runs on a
 cluster: start the same script on every host (e.g. under SLURM or `mpirun`), call
 `jax.distributed.initialize(...)` first, then `sweep(...)`.
@@ -47,10 +48,23 @@ WORKER = textwrap.dedent(
         coef=0.8, rules="ivanov", chunk_size=2048,
     )
     assert res.info["n_processes"] == 2 and res.info["n_devices"] == 2, res.info
+    assert res.info["grid_on_device"]
+    # A grid's rows are computed on the devices: its axes are never sent. A row function with
+    # matrix products (program "tiled") gets the 4 constants as batched columns, this process's
+    # half of the chunk's rows each; an elementwise one ("fused") gets them replicated.
+    want = [] if res.info["program"] == "fused" else [1024] * 4
+    assert calls == want, calls
+    calls.clear()
+    # The same rows as a table: each process sends the rows of its own device.
+    table = {k: res[k] for k in ("angle_deg", "speed_m_s", "mu")}
+    fed = sweep("sphere", table=table, coef=0.8, rules="ivanov", chunk_size=2048)
     assert calls and set(calls) == {1024}, calls  # this process's half of each 2048-row chunk
-    arrays = {k: np.asarray(res[k]) for k in res.outputs if k not in ("status", "regime")}
-    arrays["status"] = res.status_code
-    arrays["regime"] = res.codes("regime")
+    assert fed.status_counts() == res.status_counts()
+    arrays = {}
+    for tag, r in (("grid", res), ("table", fed)):
+        arrays.update({tag + ":" + k: np.asarray(r[k]) for k in r.outputs if k not in ("status", "regime")})
+        arrays[tag + ":status"] = r.status_code
+        arrays[tag + ":regime"] = r.codes("regime")
     np.savez(out, **arrays)
     jax.distributed.shutdown()
     """
@@ -103,8 +117,11 @@ def test_two_processes_match_one(tmp_path):
     first = np.load(outs[0])
     for path in outs:
         got = np.load(path)
-        for k in got.files:
-            np.testing.assert_array_equal(got[k], first[k], err_msg=k)  # the same gathered table
+        assert len(got.files) == 2 * len(single.outputs)
+        for tag_k in got.files:
+            k = tag_k.split(":", 1)[1]
+            # the same gathered table
+            np.testing.assert_array_equal(got[tag_k], first[tag_k], err_msg=tag_k)
             if k == "status":
                 want = single.status_code
             elif k == "regime":
@@ -112,4 +129,4 @@ def test_two_processes_match_one(tmp_path):
             else:
                 want = single[k]
             # bit for bit (NaNs at the same rows): each device computes its rows with the program the single process runs
-            np.testing.assert_array_equal(got[k], want, err_msg=k)
+            np.testing.assert_array_equal(got[tag_k], want, err_msg=tag_k)

@@ -11,6 +11,7 @@ import textwrap
 import numpy as np
 import pytest
 
+from jaximpact import STATUS_NAMES
 from jaximpact._sweep import sweep
 
 TABLE = {
@@ -31,7 +32,7 @@ SCRIPT = textwrap.dedent(
                "--out", out_csv, "--devices", "4", "--chunk-size", "32"])
     import jax
     from jax.sharding import NamedSharding, PartitionSpec
-    from jaximpact._sweep import _build_plan, _Kernel, _Placement, sweep
+    from jaximpact._sweep import _build_plan, _has_dot, _Kernel, _Placement, sweep
 
     table = TABLE
     r4 = sweep("sphere", table=table, coef=0.8, rules="newton", devices=4, chunk_size=32)
@@ -44,11 +45,24 @@ SCRIPT = textwrap.dedent(
     plan = _build_plan("sphere", None, table, "newton", None, None, {"coef": 0.8})
     plan.outputs = tuple(plan.available)
     placement = _Placement(4)
-    kern = _Kernel(plan.row("newton"), plan.kernel_key("newton", "cf"), placement, 4096, 1024)
-    kern.compile(plan.x_spec, {})
-    x = {k: np.resize(v, (4096,) + v.shape[1:]) for k, v in plan.inputs.take(0, 11).items()}
-    y = kern(placement.put_batch(x), placement.put_replicated({}))["normal_cor"]
+    # the sphere's row has matrix products: tiles of a fixed shape, the constants batched
+    x_abs = {k: jax.ShapeDtypeStruct((8,) + s, d) for k, (s, d) in plan.x_spec.items()}
+    tiled = _has_dot(plan.row("newton"), x_abs)
+    feed = plan.feed("cf", 4096, tiled=tiled)
+    kern = _Kernel(
+        plan.row("newton"), plan.kernel_key("newton", "cf"), placement, 4096, 1024, feed, tiled
+    )
+    c = plan.constants(feed, np.int32)
+    kern.compile(np.int32, *plan.specs(feed, c))
+    x = {k: np.resize(v, (4096,)) for k, v in plan.inputs.take(0, 11, feed.batched).items()}
+    start = placement.put_replicated({"s": np.int32(0)})["s"]
+    out, counts = kern(start, placement.put_batch(x), placement.put_replicated(c))
+    y = out["normal_cor"]
     report = {
+        "tiled": tiled,
+        "feed": [list(feed.grid), list(feed.batched), list(feed.consts)],
+        "counts_shape": list(counts.shape),
+        "counts": np.asarray(counts).sum(axis=0).tolist(),
         "rc": rc,
         "n_devices": len(jax.devices()),
         "info": {k: r4.info[k] for k in ("n_devices", "chunk_size")},
@@ -58,6 +72,34 @@ SCRIPT = textwrap.dedent(
         and len(y.sharding.device_set) == 4,
         "shard_rows": sorted(s.data.shape[0] for s in y.addressable_shards),
     }
+    # An elementwise row (no matrix product: one vmap over the chunk, the constants replicated):
+    # 4 devices, 1 device and two chunk sizes give the same bits.
+    import jax.numpy as jnp
+    import jaximpact._sweep as sw
+
+    def elementwise(g, *, rule_cls, static, solve_options):
+        a = jnp.deg2rad(g["angle_deg"])
+        v_n, v_t = -g["speed_m_s"] * jnp.cos(a), g["speed_m_s"] * jnp.sin(a)
+        p = (1 + g["coef"]) * -v_n
+        slip = v_t - 3.5 * g["mu"] * p
+        w_t = jnp.where(slip > 0, slip, v_t / 3.5 * 1.0 / (g["radius"] * g["radius"] + 0.4))
+        e = (g["coef"] * v_n) ** 2 + w_t**2
+        return {
+            "normal_cor": jnp.sqrt(e) / jnp.hypot(v_n, v_t),
+            "loss_coefficient": 1 - e / (v_n * v_n + v_t * v_t),
+            "rebound_angle_deg": jnp.rad2deg(jnp.arctan2(w_t, g["coef"] * -v_n)),
+            "status": jnp.where(jnp.isfinite(e), 0, 1).astype(jnp.int8),
+        }
+
+    sw._sphere_row = elementwise
+    grid = {"angle_deg": np.linspace(0, 89, 37), "speed_m_s": [1.0, 2.5], "mu": np.linspace(0, 0.6, 61)}
+    kw = dict(grid=grid, coef=0.7, columns=["normal_cor", "loss_coefficient", "rebound_angle_deg"])
+    runs = [sweep("sphere", devices=d, chunk_size=c, **kw) for d, c in ((4, 4096), (1, 1024), (1, 8192))]
+    report["fused_chunks"] = [r.info["n_chunks"] for r in runs]
+    report["fused_program"] = [r.info["program"] for r in runs]
+    report["fused_equal"] = all(
+        np.array_equal(r[k], runs[0][k]) for r in runs[1:] for k in runs[0].outputs
+    )
     np.savez(out_npz, **arrays)
     print("REPORT " + json.dumps(report))
     """
@@ -86,6 +128,12 @@ def test_four_simulated_devices(tmp_path):
     assert report["n_devices"] == 4
     assert report["info"] == {"n_devices": 4, "chunk_size": 4096}
     assert report["cached"] and report["sharded"] and report["shard_rows"] == [1024] * 4
+    # a table's columns are sent; in tiles, the constants too (as batched columns)
+    names = ["angle_deg", "coef", "mass", "mu", "radius", "speed_m_s", "spin_rad_s"]
+    assert report["tiled"] and report["feed"] == [[], names, []]
+    assert report["counts_shape"] == [4, len(STATUS_NAMES)]  # one count vector per device
+    assert report["fused_program"] == ["fused"] * 3 and report["fused_chunks"] == [2, 5, 1]
+    assert report["fused_equal"]
     import pandas as pd
 
     frame = pd.read_csv(out_csv)
@@ -93,6 +141,9 @@ def test_four_simulated_devices(tmp_path):
 
     r1 = sweep("sphere", table=TABLE, coef=0.8, rules="newton", devices=1, chunk_size=32)
     assert r1.info["n_devices"] == 1 and r1.info["chunk_size"] == 1024
+    # the chunk's 11 rows counted once over the 4 devices, its padding not
+    want = np.bincount(r1.status_code.astype(int), minlength=len(STATUS_NAMES))
+    assert report["counts"] == want.tolist()
     got = np.load(out_npz)
     assert r1.status.tolist()[8:] == ["nonfinite_input", "negative_mu", "invalid_input"]
     np.testing.assert_array_equal(got["status"], r1.status_code)

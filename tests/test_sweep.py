@@ -151,9 +151,7 @@ def test_chunk_size_from_budget():
 
     info = res.info
     tight = (
-        info["kept_bytes"]
-        + sw._TEMP_BYTES_PER_TILE_ROW * CHUNK
-        + 3 * CHUNK * info["bytes_per_row"] // 2
+        info["kept_bytes"] + sw._TEMP_BYTES_PER_ROW * CHUNK + 3 * CHUNK * info["bytes_per_row"] // 2
     )
     small = sweep("sphere", grid=grid, coef=0.8, memory_budget_bytes=tight)
     assert small.info["chunk_size"] == CHUNK and small.info["n_chunks"] == 2
