@@ -410,6 +410,26 @@ def targets(R: dict) -> list[dict]:
                     rv <= 4,
                     "met" if rv <= 4 else f"missed by {rv / 4:.2f}x",
                 )
+    sw = R.get("sweep")
+    mem = (sw or {}).get("memory") or {}
+    if sw and "error" not in sw and mem.get("rows", 0) >= 10**7 and "kernel" in mem:
+        goal, budget = sw.get("target_rows_per_s", 10e6), sw["memory_budget_bytes"]
+        r, peak = mem["rows_per_s"], mem["peak_rss_bytes"]
+        fast, small = r >= goal, peak <= budget
+        add(
+            f"sweep of {mem['rows']:.0e} sphere rows, observables in memory, >= {goal / 1e6:g} M "
+            f"rows/s end to end within {budget / 1e9:g} GB",
+            f"{_rate(r)} (kernel alone {_rate(mem['kernel']['rows_per_s'])}), peak "
+            f"{peak / 1e9:.2f} GB",
+            f">= {goal / 1e6:g} M/s, <= {budget / 1e9:g} GB",
+            fast and small,
+            "met"
+            if fast and small
+            else "; ".join(
+                ([f"missed by {goal / r:.1f}x"] if not fast else [])
+                + ([f"{peak / budget:.2f}x the budget"] if not small else [])
+            ),
+        )
     return T
 
 
@@ -980,10 +1000,21 @@ def _sec_sweep(R):
         "",
     ]
     rows = []
-    for mode, label in (("memory", "observables in memory"), ("stream", "all columns to Parquet")):
+    labels = (
+        ("memory", "observables in memory"),
+        ("driver", "observables in memory, near-free row (driver only)"),
+        ("stream", "all columns to Parquet"),
+    )
+    for mode, label in labels:
         r = sw.get(mode)
         if not r:
             continue
+        k = r.get("kernel") or {}
+        load = (
+            f"{r['load_1min_before']:.1f} / {r['load_1min_after']:.1f}"
+            if "load_1min_before" in r
+            else "-"
+        )
         rows.append(
             [
                 label,
@@ -991,11 +1022,16 @@ def _sec_sweep(R):
                 str(r["columns"]),
                 f"{r['sweep_wall_s']:.1f}",
                 f"{r['compile_s']:.1f}",
-                f"{r['run_s']:.1f}",
+                f"{r['run_s']:.2f}",
+                f"{r['sweep_cpu_s']:.2f}" if "sweep_cpu_s" in r else "-",
                 _fmt(r["rows_per_s"]),
+                _fmt(k.get("rows_per_s")),
+                _fmt(r.get("driver_ns_per_row")),
+                load,
                 f"{r['peak_rss_bytes'] / 1e9:.2f}",
                 "yes" if r["peak_rss_bytes"] <= budget else "**no**",
                 f"{r['chunk_size']} x {r['n_chunks']}",
+                r.get("program", "-"),
             ]
         )
     lines += [
@@ -1007,19 +1043,32 @@ def _sec_sweep(R):
                 "sweep wall (s)",
                 "compile (s)",
                 "run (s)",
+                "CPU (s)",
                 "rows/s",
+                "kernel alone rows/s",
+                "driver ns/row",
+                "load before / after",
                 "peak RSS (GB)",
                 f"within {budget / 1e9:g} GB",
                 "chunk x chunks",
+                "program",
             ],
             rows,
         ),
+        "",
+        "rows/s: rows over the run time (compile excluded). Kernel alone: the sweep's compiled "
+        "chunk program called for every chunk, inputs on the device, nothing fetched, in the same "
+        "process after the sweep (best of 3). Driver ns/row: (run time - kernel time) / rows. CPU: "
+        "the sweep's CPU time (all threads; compile included). Program: `fused` (one vmap over each "
+        "device's rows) or `tiled` (tile after tile: a row function with matrix products).",
         "",
         f"Baseline (a 1-row sweep in the same set-up): peak RSS "
         f"{sw['baseline_peak_rss_bytes'] / 1e9:.2f} GB; {sw['cpu_count']} CPUs.",
         "",
     ]
     mem = sw.get("memory") or {}
+    if mem.get("kernel"):
+        lines += [_sweep_profile_txt(sw), ""]
     if mem.get("rows", 0) >= 10**7:
         ok = mem["peak_rss_bytes"] <= budget
         lines += [
@@ -1389,8 +1438,39 @@ def _why(R, T) -> str:
                         else _grad_profile_txt(g)
                     )
                 ]
+    sw = R.get("sweep") or {}
+    if any(t["target"].startswith("sweep of") for t in missed) and "kernel" in sw.get("memory", {}):
+        lines += ["- **Sweep.** " + _sweep_profile_txt(sw)]
     lines.append("")
     return "\n".join(lines)
+
+
+def _sweep_profile_txt(sw) -> str:
+    mem, drv = sw["memory"], sw.get("driver") or {}
+    k = mem["kernel"]
+    txt = (
+        f"End to end the {mem['rows']:.0e}-row sweep ran at {_rate(mem['rows_per_s'])}; its compiled "
+        f"chunk program alone (inputs on the device, nothing fetched, same process) at "
+        f"{_rate(k['rows_per_s'])} ({k['wall_s'] / k['rows'] * 1e9:.1f} ns per row, program "
+        f"`{mem.get('program', '?')}`): the kernel is {k['wall_s'] * mem['rows'] / k['rows'] / mem['run_s']:.0%} "
+        f"of the run, the driver adds {mem['driver_ns_per_row']:.1f} ns per row."
+    )
+    if drv.get("kernel"):
+        txt += (
+            f" With a near-free row function (the `driver` run: the same columns from a few "
+            f"multiply-adds, fused program) the sweep runs at {_rate(drv['rows_per_s'])} against "
+            f"{_rate(drv['kernel']['rows_per_s'])} for its program alone: the driver's own cost is "
+            f"{drv['driver_ns_per_row']:.1f} ns per row (host grid columns, transfers, the copies into "
+            f"the result columns with their first-touch page faults, status counts)."
+        )
+    if mem.get("program") == "tiled":
+        txt += (
+            " The sphere's row has matrix products (`dot_general`), so the sweep runs it tile after "
+            "tile (`lax.map`, single-threaded, with the constants as batched columns) to keep every "
+            "row's bits independent of the chunk size and the devices; an elementwise row (issue 12, "
+            "item 1) runs as one fused `vmap` over the chunk."
+        )
+    return txt
 
 
 def _sec_gpu(out: Path, figs_gpu) -> str:

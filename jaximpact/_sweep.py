@@ -7,13 +7,20 @@ How a sweep runs:
   `table`), once per rule; rows are ordered rule-major.
 - Rows go through `jax.jit` of the vmapped solve in chunks whose size comes from
   `memory_budget_bytes`. Every chunk has the same shape (the last one is padded and the padding
-  dropped), so one compiled program serves the whole sweep; within a chunk each device evaluates its
-  rows in tiles of a fixed size (`lax.map` over tiles of `vmap`), so the chunk size never changes a
-  result, and XLA's temporaries are bounded by one tile.
+  dropped), so one compiled program serves the whole sweep. Each device's rows are whole tiles of
+  1024 rows: an elementwise row function (no matrix product) runs as one `vmap` over them, which XLA
+  fuses into loops whose inner dimension is a tile; a row function with matrix products runs tile
+  after tile (`lax.map` over tiles of `vmap`), so that XLA's batched products always have one shape.
+  Either way the chunk size never changes a result.
+- Chunk `i + 1` is dispatched before chunk `i` is fetched and copied into the preallocated result
+  columns, so the devices compute while the host copies. A grid's columns are made on the host from
+  periodic patterns (slices, no per-row arithmetic) on a CPU, and computed on the devices from the
+  row index elsewhere (one scalar sent per chunk); the statuses are counted per chunk on the host.
 - Each chunk is placed with `NamedSharding(mesh, PartitionSpec("batch"))` on a one-axis mesh of the
   chosen devices, so the batch is split over them and the output stays sharded. In a multi-process
   run (`jax.distributed.initialize`) every process makes the same `sweep` call; each feeds only the
-  rows of its own devices (`jax.make_array_from_process_local_data`) and receives the gathered result.
+  rows of its own devices (`jax.make_array_from_process_local_data`; nothing for a grid computed on
+  the devices) and receives the gathered result.
 - `solve(..., throw=False)` inside `vmap`: a bad row (NaN input, negative `mu`, coefficient out of
   range, an angle or speed outside the scene's domain, a failed integration) gets its status and NaN
   values; the other rows are untouched. Outcomes that are not a success (`overflow`,
@@ -28,7 +35,7 @@ How a sweep runs:
 
 Reproducibility: every device evaluates its rows in the same fixed tiles, so neither the chunk size
 nor the number of devices or processes changes any bit of a closed-form row (tested: 1 vs 4
-devices, 1 vs 2 processes, several chunk sizes). Rows integrated by diffrax agree to the
+devices, 1 vs 2 processes, several chunk sizes, for the built-in rows and an elementwise one). Rows integrated by diffrax agree to the
 integration tolerance only (XLA rounds a row slightly differently by its position in a batch, and
 the adaptive step control amplifies it to about 1e-11 relative in float64).
 
@@ -100,6 +107,11 @@ _TILE_ODE = 128
 # grid's columns it computes); the compiled program's own memory analysis is checked against the
 # budget after compilation, and the chunk shrunk where the temporaries are larger.
 _TEMP_BYTES_PER_ROW = 256
+# Where a grid's columns are made: None picks the host on a CPU (measured on 2 cores: the gathers
+# of XLA's CPU backend cost 22 ns of CPU time per row for three axes, the host's copies of a
+# periodic pattern about 1 ns; see `_GridColumns`) and the devices elsewhere (no transfer of the
+# columns); True or False forces either (the tests run both).
+_GRID_ON_DEVICE: bool | None = None
 # Chunks larger than this gain nothing and make the progress bar coarse.
 _MAX_CHUNK_ROWS = 2**19
 
@@ -439,6 +451,7 @@ class _Inputs:
         else:
             self.n = 1
         self.swept = tuple((grid or table or {}).keys())
+        self._columns: _GridColumns | None = None
 
     def take(self, start: int, stop: int, names=None) -> dict[str, np.ndarray]:
         """Rows `[start, stop)` of every input (constants broadcast), or of the swept inputs
@@ -458,8 +471,18 @@ class _Inputs:
                 }
             )
             return out
-        out = self.take_index(np.arange(start, stop, dtype=np.int64))
-        return out if names is None else {k: out[k] for k in names}
+        if names is None or self.grid is None:
+            out = self.take_index(np.arange(start, stop, dtype=np.int64))
+            return out if names is None else {k: out[k] for k in names}
+        if self._columns is None or self._columns.rows < stop - start:
+            self._columns = _GridColumns(self.grid, self.dtype, stop - start)
+        n = stop - start
+        return {
+            k: self._columns.take(k, start, stop)
+            if k in self.grid
+            else np.broadcast_to(self.consts[k], (n,) + self.consts[k].shape)
+            for k in names
+        }
 
     def take_index(self, index: np.ndarray) -> dict[str, np.ndarray]:
         out = {}
@@ -490,6 +513,43 @@ class _Inputs:
             return values[idx]
         assert self.table is not None  # not a constant and not a grid axis: a table column
         return np.asarray(self.table[name], self.dtype)
+
+
+class _GridColumns:
+    """A grid's columns over ranges of at most `rows` rows, made without per-row arithmetic. In C
+    order axis `j` repeats each value `stride_j` times (the product of the faster axes' lengths)
+    and the whole pattern every `period_j = len_j * stride_j` rows. An axis whose period is at
+    most twice `rows` keeps its pattern repeated over `rows + period_j` rows, so that any range's
+    column is a slice of it (no copy); a slower axis has few values in a range, each repeated
+    (`np.repeat` of runs). Values are copied, never computed: the bits of `take_index`'s."""
+
+    def __init__(self, grid: dict, dtype, rows: int):
+        self.rows = rows
+        self.values = {k: np.asarray(v, dtype) for k, v in grid.items()}
+        self.stride = {}
+        self.pattern = {}
+        stride = 1
+        for k in reversed(list(grid)):
+            v = self.values[k]
+            self.stride[k] = stride
+            period = len(v) * stride
+            if period <= 2 * rows:
+                one = np.repeat(v, stride, axis=0)
+                reps = -(-(rows + period) // period)
+                self.pattern[k] = np.tile(one, (reps,) + (1,) * (one.ndim - 1))
+            stride *= len(v)
+
+    def take(self, name: str, start: int, stop: int) -> np.ndarray:
+        v, stride = self.values[name], self.stride[name]
+        pattern = self.pattern.get(name)
+        if pattern is not None:
+            at = start % (len(v) * stride)
+            return pattern[at : at + stop - start]
+        first, last = start // stride, (stop - 1) // stride
+        runs = np.full(last - first + 1, stride, np.int64)
+        runs[0] -= start - first * stride
+        runs[-1] -= (last + 1) * stride - stop
+        return np.repeat(v[np.arange(first, last + 1) % len(v)], runs, axis=0)
 
 
 def _as_numeric(value, where: str) -> np.ndarray:
@@ -652,15 +712,12 @@ class _Feed:
     - `consts`: the constant inputs, replicated (scalars, or one `C` for every row).
     - `echo`: return the grid columns computed on the devices too (`_in_<name>`): for a file, which
       holds the inputs, and for the ODE path, which is fed the rows it integrates.
-    - `count`: return the rows per status code over the chunk's rows (padding excluded), counted on
-      the devices, one count vector per device.
     """
 
     grid: tuple[str, ...] = ()
     batched: tuple[str, ...] = ()
     consts: tuple[str, ...] = ()
     echo: bool = False
-    count: bool = False
 
 
 def _grid_columns(idx, c, names):
@@ -717,8 +774,7 @@ class _Kernel:
 
     Called as `kernel(start, x, c)`: `start` the chunk's first row (a replicated integer scalar),
     `x` the batched columns, `c` the replicated constants (with `_rows`, the number of input rows,
-    and the grid's axes); returns `(outputs, counts)`, `counts` an `(n_devices, n_status)` array
-    or None (see `_Feed`)."""
+    and the grid's axes); returns the output columns (see `_Feed`)."""
 
     def __init__(
         self, row_fn, key, placement: _Placement, chunk: int, tile: int, feed: _Feed, tiled=True
@@ -741,12 +797,11 @@ class _Kernel:
         n = p.n
         per = chunk // n  # rows per device
         k = per // tile
-        n_status = len(STATUS_NAMES)
         in_c = (0, None)
         batch = jax.sharding.PartitionSpec("batch")
 
         def rows_of(rows, idx, x, c):
-            """The outputs (and status counts) of rows `idx`, `x` of shape (..., k, tile)."""
+            """The outputs of rows `idx`, `x` of shape (..., k, tile)."""
             rows_in = dict(x)
             if feed.grid:
                 # padding rows repeat the last row (dropped afterwards, not counted)
@@ -754,14 +809,7 @@ class _Kernel:
             out = rows(rows_in, {name: c[name] for name in feed.consts})
             if feed.echo:
                 out.update({f"_in_{name}": rows_in[name] for name in feed.grid})
-            counts = None
-            if feed.count:
-                status = out["status"]
-                codes = jnp.arange(n_status, dtype=status.dtype)
-                hit = (status[..., None] == codes) & (idx < c["_rows"])[..., None]
-                # over the rows of each device: (..., n_status), the leading axis the device's
-                counts = jnp.sum(hit, axis=(-3, -2) if not self.tiled else -2, dtype=jnp.int32)
-            return out, counts
+            return out
 
         if not self.tiled:
             # One program per device (`shard_map`): each device's program is the same whatever the
@@ -772,15 +820,14 @@ class _Kernel:
                 first = start + jax.lax.axis_index("batch").astype(start.dtype) * per
                 idx = (first + jnp.arange(per, dtype=start.dtype)).reshape(k, tile)
                 xt = {name: v.reshape((k, tile) + v.shape[1:]) for name, v in x.items()}
-                out, counts = rows_of(rows, idx, xt, c)
-                out = {name: v.reshape((per,) + v.shape[2:]) for name, v in out.items()}
-                return out, None if counts is None else counts[None]
+                out = rows_of(rows, idx, xt, c)
+                return {name: v.reshape((per,) + v.shape[2:]) for name, v in out.items()}
 
             return jax.shard_map(
                 local,
                 mesh=p.mesh,
                 in_specs=(jax.sharding.PartitionSpec(), batch, jax.sharding.PartitionSpec()),
-                out_specs=(batch, batch),
+                out_specs=batch,
             )
 
         # Tiles one after the other (`lax.map` over tiles of `vmap`), `jit` with shardings
@@ -797,9 +844,8 @@ class _Kernel:
 
         def program(start, x, c):
             tiles = (split(start + jnp.arange(chunk, dtype=start.dtype)), jax.tree.map(split, x))
-            out, counts = jax.lax.map(lambda t: rows_of(rows, t[0], t[1], c), tiles)
-            counts = None if counts is None else jnp.sum(counts, axis=0)
-            return jax.tree.map(join, out), counts
+            out = jax.lax.map(lambda t: rows_of(rows, t[0], t[1], c), tiles)
+            return jax.tree.map(join, out)
 
         return program
 
@@ -831,7 +877,7 @@ class _Kernel:
         f = jax.jit(
             self._program(),
             in_shardings=(p.replicated, p.batch, p.replicated),
-            out_shardings=(p.batch, p.batch),
+            out_shardings=p.batch,
         )
         s = jax.ShapeDtypeStruct((), start_dtype, sharding=p.replicated)
         x = {
@@ -978,7 +1024,9 @@ class SweepResult:
     - `grid`: the grid's axes (name -> values) for a grid sweep, else None.
     - `info`: how it ran: `rows`, `chunk_size`, `n_chunks`, `n_devices`, `n_processes`,
       `memory_budget_bytes`, `bytes_per_row` (estimated working memory), `compile_s`, `run_s`,
-      `rows_per_s`, `n_ode_rows`, `ode_chunk_size`, `dtype`, and the estimates made before the
+      `rows_per_s`, `n_ode_rows`, `ode_chunk_size`, `dtype`, `program` (`fused`: one vmap over
+      each device's rows; `tiled`: tile after tile, for a row function with matrix products),
+      `grid_on_device` (a grid's columns computed on the devices), and the estimates made before the
       run: `estimated_output_bytes` (with `out`), `free_disk_bytes`, `estimated_kept_bytes`,
       `available_memory_bytes`.
 
@@ -1292,7 +1340,8 @@ class _Plan:
 
     def feed(self, mode: str, chunk: int, echo: bool = False, tiled: bool = False) -> _Feed:
         """How the program of `mode` (`cf` or `ode`) gets its rows (see `_Feed`). A grid is
-        computed on the devices; a table's columns, and the rows of the ODE path, are sent.
+        computed on the devices where they are not the CPU (see `_GRID_ON_DEVICE`), or where
+        forced; a table's columns, and the rows of the ODE path, are sent.
 
         The constants are replicated scalars, except in a `tiled` program (one with matrix
         products, see `_has_dot`) and the ODE path's, which get them as batched columns like the
@@ -1304,14 +1353,14 @@ class _Plan:
         swept, consts = tuple(sorted(inputs.swept)), tuple(sorted(inputs.consts))
         if mode != "cf":
             return _Feed(batched=tuple(sorted(swept + consts)))
-        count = "status" in (self.outputs if self.outputs is not None else self.available)
         batched = tuple(sorted(consts)) if tiled else ()
         consts = () if tiled else consts
-        if inputs.grid is not None and self.index_dtype(chunk) is not None:
-            return _Feed(
-                grid=tuple(inputs.grid), batched=batched, consts=consts, echo=echo, count=count
-            )
-        return _Feed(batched=tuple(sorted(swept + batched)), consts=consts, count=count)
+        on_device = _GRID_ON_DEVICE
+        if on_device is None:
+            on_device = jax.devices()[0].platform != "cpu"
+        if on_device and inputs.grid is not None and self.index_dtype(chunk) is not None:
+            return _Feed(grid=tuple(inputs.grid), batched=batched, consts=consts, echo=echo)
+        return _Feed(batched=tuple(sorted(swept + batched)), consts=consts)
 
     def specs(self, feed: _Feed, constants: dict) -> tuple[dict, dict]:
         """The (shape, dtype) of the batched columns (per row) and of the replicated arguments
@@ -1979,8 +2028,10 @@ def _execute(
     """The chunk loop. Chunk `i + 1` is dispatched before chunk `i` is fetched (JAX dispatches
     asynchronously), so the devices compute while the host copies a finished chunk into the
     preallocated result columns (or writes it to the file). A grid's rows are computed on the
-    devices from the chunk's first row index, and the statuses counted there: per chunk the host
-    sends one scalar and receives the output columns."""
+    devices from the chunk's first row index where `_Feed.grid` says so (then the host sends one
+    scalar per chunk), else built on the host from periodic patterns (`_GridColumns`). The
+    statuses are counted per chunk on the host (12 `count_nonzero` of the int8 column, about 1 ns
+    per row; a sum per code on the CPU backend measured 10 ns, a scatter 3 ns)."""
     inputs = plan.inputs
     n_in = inputs.n
     n_total = n_in * len(plan.rules)
@@ -1995,8 +2046,7 @@ def _execute(
     ode_kernels: dict = {}
     ode_c: dict = {}
     counters = {"n_ode": 0, "compile_s": 0.0}
-    # Counted per chunk (on the devices), so that a sweep streamed to a file reports them without
-    # keeping the column.
+    # Counted per chunk, so that a sweep streamed to a file reports them without keeping the column.
     status_counts = np.zeros(len(STATUS_NAMES), np.int64)
     n_status = len(STATUS_NAMES)
     single = not placement.multiprocess
@@ -2008,11 +2058,11 @@ def _execute(
         x = inputs.take(start, start + n, feed.batched) if feed.batched else {}
         x_dev = placement.put_batch(_pad(x, chunk, n)) if x else {}
         s_dev = placement.put_replicated({"start": np.asarray(start, index_dtype)})["start"]
-        out, counts = kernels[plan.rules[ri]](s_dev, x_dev, c_dev)
+        out = kernels[plan.rules[ri]](s_dev, x_dev, c_dev)
         if single:  # start the copies to the host now (a no-op where the device is the CPU)
             for v in out.values():
                 v.copy_to_host_async()
-        return ri, start, n, x, out, counts
+        return ri, start, n, x, out
 
     def ode_rows(rn, x, res):
         idx = np.nonzero(res.pop("_needs_ode"))[0]
@@ -2028,7 +2078,7 @@ def _execute(
         counters["n_ode"] += int(idx.size)
         res = {k: np.array(v) for k, v in res.items()}  # writable copies
         if "status" in res:  # the closed form's statuses of these rows are replaced
-            status_counts[:] -= np.bincount(res["status"][idx].astype(np.int64), minlength=n_status)
+            status_counts[:] -= _count_codes(res["status"][idx], n_status)
         for j in range(0, idx.size, ode_chunk):
             sub = idx[j : j + ode_chunk]
             xs = {
@@ -2038,12 +2088,11 @@ def _execute(
                 for k in kern.feed.batched
             }
             x_dev = placement.put_batch(_pad(xs, ode_chunk, sub.size)) if xs else {}
-            r2, _ = kern(ode_c["start"], x_dev, ode_c["c"])
-            r2 = placement.fetch(r2)
+            r2 = placement.fetch(kern(ode_c["start"], x_dev, ode_c["c"]))
             for k in res:
                 res[k][sub] = r2[k][: sub.size]
         if "status" in res:
-            status_counts[:] += np.bincount(res["status"][idx].astype(np.int64), minlength=n_status)
+            status_counts[:] += _count_codes(res["status"][idx], n_status)
         return res
 
     t0 = time.perf_counter()
@@ -2051,16 +2100,16 @@ def _execute(
         pending = launch(jobs[0]) if jobs else None
         for i in range(len(jobs)):
             assert pending is not None  # launched for job i before the loop or in the last round
-            ri, start, n, x, fut, counts = pending
+            ri, start, n, x, fut = pending
             pending = launch(jobs[i + 1]) if i + 1 < len(jobs) else None
             res = placement.fetch(fut)
             del fut
-            if counts is not None:
-                status_counts += placement.fetch({"c": counts})["c"].sum(axis=0)
             if n < chunk:
                 res = {k: v[:n] for k, v in res.items()}
             for name in feed.grid if feed.echo else ():
                 x[name] = res.pop(f"_in_{name}")
+            if "status" in res:
+                status_counts += _count_codes(res["status"], n_status)
             if plan.partition:
                 res = ode_rows(plan.rules[ri], x, res)
             off = ri * n_in + start
@@ -2094,6 +2143,12 @@ def _execute(
         "compile_s": counters["compile_s"],
         "run_s": time.perf_counter() - t0 - counters["compile_s"],
     }
+
+
+def _count_codes(codes: np.ndarray, n: int) -> np.ndarray:
+    """Rows per code `0 .. n - 1` of a small-integer column (`np.bincount` converts to int64 first:
+    3x slower on an int8 column)."""
+    return np.array([np.count_nonzero(codes == i) for i in range(n)], np.int64)
 
 
 def _pad(x: dict, chunk: int, n: int) -> dict:

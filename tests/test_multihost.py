@@ -41,10 +41,12 @@ WORKER = textwrap.dedent(
         return real(sharding, local_data, global_shape)
     jax.make_array_from_process_local_data = counted
 
+    import jaximpact._sweep as sw
     from jaximpact._sweep import sweep
+    sw._GRID_ON_DEVICE = True  # the grid's rows computed on the devices (a CPU's default: the host)
     res = sweep(
         "sphere",
-        grid=GRID,
+        grid=THE_AXES,
         coef=0.8, rules="ivanov", chunk_size=2048,
     )
     assert res.info["n_processes"] == 2 and res.info["n_devices"] == 2, res.info
@@ -55,20 +57,26 @@ WORKER = textwrap.dedent(
     want = [] if res.info["program"] == "fused" else [1024] * 4
     assert calls == want, calls
     calls.clear()
+    # The grid built on the host: each process sends its device's half of every column.
+    sw._GRID_ON_DEVICE = False
+    host = sweep("sphere", grid=THE_AXES, coef=0.8, rules="ivanov", chunk_size=2048)
+    assert not host.info["grid_on_device"]
+    assert calls and set(calls) == {1024}, calls
+    calls.clear()
     # The same rows as a table: each process sends the rows of its own device.
     table = {k: res[k] for k in ("angle_deg", "speed_m_s", "mu")}
     fed = sweep("sphere", table=table, coef=0.8, rules="ivanov", chunk_size=2048)
     assert calls and set(calls) == {1024}, calls  # this process's half of each 2048-row chunk
     assert fed.status_counts() == res.status_counts()
     arrays = {}
-    for tag, r in (("grid", res), ("table", fed)):
+    for tag, r in (("grid", res), ("host", host), ("table", fed)):
         arrays.update({tag + ":" + k: np.asarray(r[k]) for k in r.outputs if k not in ("status", "regime")})
         arrays[tag + ":status"] = r.status_code
         arrays[tag + ":regime"] = r.codes("regime")
     np.savez(out, **arrays)
     jax.distributed.shutdown()
     """
-).replace("GRID", repr({"angle_deg": ANGLES, "speed_m_s": SPEEDS, "mu": MUS}))
+).replace("THE_AXES", repr({"angle_deg": ANGLES, "speed_m_s": SPEEDS, "mu": MUS}))
 
 
 def _free_port() -> int:
@@ -117,7 +125,7 @@ def test_two_processes_match_one(tmp_path):
     first = np.load(outs[0])
     for path in outs:
         got = np.load(path)
-        assert len(got.files) == 2 * len(single.outputs)
+        assert len(got.files) == 3 * len(single.outputs)
         for tag_k in got.files:
             k = tag_k.split(":", 1)[1]
             # the same gathered table

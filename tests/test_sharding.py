@@ -11,7 +11,6 @@ import textwrap
 import numpy as np
 import pytest
 
-from jaximpact import STATUS_NAMES
 from jaximpact._sweep import sweep
 
 TABLE = {
@@ -56,13 +55,11 @@ SCRIPT = textwrap.dedent(
     kern.compile(np.int32, *plan.specs(feed, c))
     x = {k: np.resize(v, (4096,)) for k, v in plan.inputs.take(0, 11, feed.batched).items()}
     start = placement.put_replicated({"s": np.int32(0)})["s"]
-    out, counts = kern(start, placement.put_batch(x), placement.put_replicated(c))
-    y = out["normal_cor"]
+    y = kern(start, placement.put_batch(x), placement.put_replicated(c))["normal_cor"]
     report = {
+        "counts": r4.status_counts(),
         "tiled": tiled,
         "feed": [list(feed.grid), list(feed.batched), list(feed.consts)],
-        "counts_shape": list(counts.shape),
-        "counts": np.asarray(counts).sum(axis=0).tolist(),
         "rc": rc,
         "n_devices": len(jax.devices()),
         "info": {k: r4.info[k] for k in ("n_devices", "chunk_size")},
@@ -131,7 +128,6 @@ def test_four_simulated_devices(tmp_path):
     # a table's columns are sent; in tiles, the constants too (as batched columns)
     names = ["angle_deg", "coef", "mass", "mu", "radius", "speed_m_s", "spin_rad_s"]
     assert report["tiled"] and report["feed"] == [[], names, []]
-    assert report["counts_shape"] == [4, len(STATUS_NAMES)]  # one count vector per device
     assert report["fused_program"] == ["fused"] * 3 and report["fused_chunks"] == [2, 5, 1]
     assert report["fused_equal"]
     import pandas as pd
@@ -141,9 +137,7 @@ def test_four_simulated_devices(tmp_path):
 
     r1 = sweep("sphere", table=TABLE, coef=0.8, rules="newton", devices=1, chunk_size=32)
     assert r1.info["n_devices"] == 1 and r1.info["chunk_size"] == 1024
-    # the chunk's 11 rows counted once over the 4 devices, its padding not
-    want = np.bincount(r1.status_code.astype(int), minlength=len(STATUS_NAMES))
-    assert report["counts"] == want.tolist()
+    assert report["counts"] == r1.status_counts()  # over the 4 devices, the padding not counted
     got = np.load(out_npz)
     assert r1.status.tolist()[8:] == ["nonfinite_input", "negative_mu", "invalid_input"]
     np.testing.assert_array_equal(got["status"], r1.status_code)

@@ -142,6 +142,99 @@ def test_chunk_size_does_not_change_results(big):
         np.testing.assert_array_equal(other[k], big[k], err_msg=k)
 
 
+def test_grid_columns_are_the_rows_of_the_grid():
+    """The host's grid columns (slices of periodic patterns, runs of the slow axes) are the
+    rows of the grid in C order, bit for bit, for any range; a vector-valued axis too."""
+    from jaximpact._sweep import _Inputs
+
+    rng = np.random.default_rng(0)
+    for shape in [(7, 2, 3), (1, 5), (3, 1, 4, 6), (2, 3000)]:
+        grid = {f"a{i}": rng.normal(size=n) for i, n in enumerate(shape)}
+        grid["a0"] = rng.normal(size=(shape[0], 2, 2))  # per-row shape (2, 2)
+        shapes = {k: v.shape[1:] for k, v in grid.items()}
+        inputs = _Inputs(grid=grid, table=None, consts={}, dtype=np.float64, shapes=shapes)
+        n = inputs.n
+        for rows in (1, 5, 64, 4096):
+            for start in {0, 1, 2, 13, max(n - rows, 0), n // 2} & set(range(n)):
+                stop = min(start + rows, n)
+                want = inputs.take_index(np.arange(start, stop))
+                got = inputs.take(start, stop, tuple(grid))
+                for k in grid:
+                    np.testing.assert_array_equal(got[k], want[k], err_msg=f"{shape} {start} {k}")
+
+
+@pytest.mark.parametrize("fmt", ["csv", "parquet"])
+def test_grid_on_the_devices_matches_the_host(big, tmp_path, monkeypatch, fmt):
+    """A grid computed on the devices from the row index (the default off the CPU) gives the
+    rows, statuses and file of the grid built on the host, over several chunks and padding."""
+    import jaximpact._sweep as sw
+
+    got = {}
+    for on_device in (True, False):
+        monkeypatch.setattr(sw, "_GRID_ON_DEVICE", on_device)
+        path = tmp_path / f"{on_device}.{fmt}"
+        r = sweep("sphere", grid=BIG, coef=0.8, chunk_size=CHUNK, out=path, keep="all")
+        assert r.info["grid_on_device"] is on_device
+        assert r.info["n_chunks"] == -(-len(r) // CHUNK) >= 2 and len(r) % CHUNK  # padded
+        got[on_device] = (r, path)
+    (dev, dev_path), (host, host_path) = got[True], got[False]
+    assert dev.status_counts() == host.status_counts() == big.status_counts()
+    for k in host.outputs:
+        np.testing.assert_array_equal(dev._raw(k), host._raw(k), err_msg=k)
+        np.testing.assert_array_equal(host._raw(k), big._raw(k), err_msg=k)
+    if fmt == "csv":
+        assert dev_path.read_text() == host_path.read_text()
+    else:
+        import pandas as pd
+        import pyarrow.parquet as pq
+
+        a, b = pq.read_table(dev_path), pq.read_table(host_path)
+        assert a.schema.equals(b.schema)
+        pd.testing.assert_frame_equal(a.to_pandas(), b.to_pandas(), check_exact=True)
+
+
+def test_grid_on_the_devices_feeds_the_ode_rows(monkeypatch):
+    """A 3-D grid computed on the devices: the closed-form program returns the rows' inputs, and
+    the rows that can turn go to the ODE program with them (a cheap fake that returns `mu`)."""
+    import jaximpact._sweep as sw
+
+    real_row = sw._Plan.row
+
+    def fake_row(self, rule_name, mode="cf"):
+        f = real_row(self, rule_name, "cf")
+        if mode == "cf":
+            return f
+
+        def marked(x, c):
+            spec = jax.eval_shape(f, x, c)
+            spec.pop("_needs_ode")
+            out = {k: jnp.zeros(v.shape, v.dtype) for k, v in spec.items()}
+            out["num_steps"] = jnp.asarray(-7, spec["num_steps"].dtype)
+            out["p_end"] = x["mu"] + 1000.0
+            return out
+
+        return marked
+
+    monkeypatch.setattr(sw._Plan, "row", fake_row)
+    real_key = sw._Plan.kernel_key
+    monkeypatch.setattr(
+        sw._Plan,
+        "kernel_key",
+        lambda self, r, mode: None if mode == "ode" else real_key(self, r, mode),
+    )
+    monkeypatch.setattr(sw, "_GRID_ON_DEVICE", True)
+    C = np.array([[2.0, 0.3, 0.2], [0.3, 1.5, 0.1], [0.2, 0.1, 1.0]])
+    mus = np.linspace(0.0, 0.9, 10)
+    grid = {"mu": mus, "v_minus": np.array([[0.5, 0.2, -1.0], [0.0, 0.0, -1.0]])}
+    res = sweep("generic", grid=grid, C=C, coef=0.6, rules="newton")
+    assert res.info["grid_on_device"]
+    turning = (res["mu"] > 0) & (res["v_minus_0"] != 0)
+    assert turning.sum() == 9 and res.info["n_ode_rows"] == 9
+    np.testing.assert_array_equal(res["num_steps"] == -7, turning)
+    np.testing.assert_array_equal(res["p_end"][turning], res["mu"][turning] + 1000.0)
+    np.testing.assert_array_equal(res["mu"], np.repeat(mus, 2))
+
+
 def test_chunk_size_from_budget():
     grid = {"angle_deg": np.linspace(0, 89, 50), "mu": np.linspace(0, 1, 30)}
     res = sweep("sphere", grid=grid, coef=0.8)
