@@ -133,6 +133,29 @@ def _kernel_only(kwargs: dict, res, repeats: int = 3) -> dict:
     return best
 
 
+def _first_touch(res) -> dict:
+    """The floor of keeping the result: the time to write as many bytes as the kept columns into
+    freshly allocated memory (`np.empty` then a copy from a warm chunk-sized buffer, as the sweep
+    copies each chunk), i.e. first-touch page faults plus the copy, in this process."""
+    import numpy as np
+
+    nbytes = sum(res._data[k].nbytes for k in res.outputs)
+    src = np.ones(2**19)
+    t0, c0 = time.perf_counter(), time.process_time()
+    dst = np.empty(nbytes // 8)
+    for i in range(0, dst.size, src.size):
+        dst[i : i + src.size] = src[: dst.size - i]
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    del dst
+    return {
+        "bytes": nbytes,
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "ns_per_row": wall / len(res) * 1e9,
+        "bytes_per_row": nbytes / len(res),
+    }
+
+
 def _child(n_rows: int, mode: str, budget: int) -> dict:
     t0 = time.perf_counter()
     import jax
@@ -186,6 +209,7 @@ def _child(n_rows: int, mode: str, budget: int) -> dict:
         out["driver_ns_per_row"] = (
             (res.info["run_s"] - k["wall_s"] * len(res) / k["rows"]) / len(res) * 1e9
         )
+        out["first_touch"] = _first_touch(res)
         # a second sweep in the same process (its memory already faulted in once)
         t2 = time.perf_counter()
         again = sweep("sphere", **kwargs)

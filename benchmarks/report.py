@@ -1463,6 +1463,20 @@ def _sweep_profile_txt(sw) -> str:
             f"{drv['driver_ns_per_row']:.1f} ns per row (host grid columns, transfers, the copies into "
             f"the result columns with their first-touch page faults, status counts)."
         )
+    ft = mem.get("first_touch")
+    if ft:
+        txt += (
+            f" Of that, keeping the result is the floor: writing its {ft['bytes_per_row']:.0f} bytes "
+            f"per row into freshly allocated memory (a plain numpy copy, same process) took "
+            f"{ft['ns_per_row']:.1f} ns per row (first-touch page faults)"
+        )
+        rep = mem.get("repeat")
+        txt += (
+            f"; a second sweep in the same process, whose freed memory is mapped already, ran at "
+            f"{_rate(rep['rows_per_s'])}."
+            if rep
+            else "."
+        )
     if mem.get("program") == "tiled":
         txt += (
             " The sphere's row has matrix products (`dot_general`), so the sweep runs it tile after "
