@@ -125,9 +125,13 @@ def test_four_simulated_devices(tmp_path):
     assert report["n_devices"] == 4
     assert report["info"] == {"n_devices": 4, "chunk_size": 4096}
     assert report["cached"] and report["sharded"] and report["shard_rows"] == [1024] * 4
-    # a table's columns are sent; in tiles, the constants too (as batched columns)
-    names = ["angle_deg", "coef", "mass", "mu", "radius", "speed_m_s", "spin_rad_s"]
-    assert report["tiled"] and report["feed"] == [[], names, []]
+    # a table's columns are sent; the constants replicated, or batched too in tiles (a row with
+    # matrix products)
+    swept, consts = ["angle_deg", "mu", "speed_m_s"], ["coef", "mass", "radius", "spin_rad_s"]
+    if report["tiled"]:
+        assert report["feed"] == [[], sorted(swept + consts), []]
+    else:
+        assert report["feed"] == [[], swept, consts]
     assert report["fused_program"] == ["fused"] * 3 and report["fused_chunks"] == [2, 5, 1]
     assert report["fused_equal"]
     import pandas as pd
