@@ -1376,7 +1376,8 @@ class _Plan:
         grids of similar sizes share one compiled program."""
         inputs = self.inputs
         c = {k: inputs.consts[k] for k in feed.consts}
-        c["_rows"] = np.asarray(inputs.n, index_dtype)
+        # (only a grid computed on the devices uses the row index; the feed ensures it fits)
+        c["_rows"] = np.asarray(min(inputs.n, np.iinfo(index_dtype).max), index_dtype)
         if feed.grid:
             assert inputs.grid is not None  # a feed computes a grid only for a grid sweep
             c["_grid_len"] = np.asarray(inputs.grid_shape, index_dtype)
@@ -1923,7 +1924,8 @@ def sweep(
         in_bytes_row + echo_bytes_row,
         out is not None,
     )
-    index_dtype = plan.index_dtype(chunk)
+    # int32 where the row index fits or is not used (the feed computes no grid on the devices)
+    index_dtype = plan.index_dtype(chunk) or np.dtype(np.int32)
     consts = {"cf": plan.constants(feed, index_dtype)}
 
     def compiled(rn, mode, rows):
@@ -2057,7 +2059,8 @@ def _execute(
         n = min(start + chunk, n_in) - start
         x = inputs.take(start, start + n, feed.batched) if feed.batched else {}
         x_dev = placement.put_batch(_pad(x, chunk, n)) if x else {}
-        s_dev = placement.put_replicated({"start": np.asarray(start, index_dtype)})["start"]
+        first = start if feed.grid else 0  # the row index is used by a grid on the devices only
+        s_dev = placement.put_replicated({"start": np.asarray(first, index_dtype)})["start"]
         out = kernels[plan.rules[ri]](s_dev, x_dev, c_dev)
         if single:  # start the copies to the host now (a no-op where the device is the CPU)
             for v in out.values():
