@@ -1,88 +1,206 @@
 """jaximpact: exact, stable, differentiable impulse-space frictional impact of rigid bodies.
 
 After A. P. Ivanov, "Energetics of a collision with friction" (J. Appl. Math. Mech., 1991).
+
+The public names are imported on first use (PEP 562): `import jaximpact` costs little more than
+Python, and `jaximpact fit` or `jaximpact paper` imports only the modules (and the dependencies:
+diffrax, optimistix, optax) that the command needs. `jaximpact.X` and `from jaximpact import X`
+work as with eager imports.
 """
 
-from ._bodies import (
-    AbstractBody as AbstractBody,
-    Contact as Contact,
-    FixedHalfSpace as FixedHalfSpace,
-    Particle as Particle,
-    RigidBody as RigidBody,
-    Scene as Scene,
-    apply_impulse as apply_impulse,
-    box_corner_on_plane as box_corner_on_plane,
-    contact_frame as contact_frame,
-    generic_scene as generic_scene,
-    inverse_effective_mass as inverse_effective_mass,
-    relative_velocity as relative_velocity,
-    rod_on_plane as rod_on_plane,
-    sphere_on_plane as sphere_on_plane,
-    two_spheres as two_spheres,
-)
-from ._compliance import (
-    COMPLIANT_STATUS_NAMES as COMPLIANT_STATUS_NAMES,
-    AbstractCompliance as AbstractCompliance,
-    CompliantSolution as CompliantSolution,
-    CompliantStatus as CompliantStatus,
-    HertzMindlin as HertzMindlin,
-    LinearSpring as LinearSpring,
-    compliant_sphere_rebound as compliant_sphere_rebound,
-    default_compliant_tolerances as default_compliant_tolerances,
-    mindlin_ratio as mindlin_ratio,
-    solve_compliant as solve_compliant,
-)
-from ._data import (
-    DATASETS as DATASETS,
-    QUANTITIES as QUANTITIES,
-    DataError as DataError,
-    Dataset as Dataset,
-    DataWarning as DataWarning,
-    SphereSetup as SphereSetup,
-    load_csv as load_csv,
-    load_dataset as load_dataset,
-    resolve_dataset as resolve_dataset,
-)
-from ._fit import (
-    Comparison as Comparison,
-    FitResult as FitResult,
-    FitWarning as FitWarning,
-    compare_rules as compare_rules,
-    default_coef_bounds as default_coef_bounds,
-    default_optimizer as default_optimizer,
-    fit as fit,
-)
-from ._observables import (
-    OBSERVABLES as OBSERVABLES,
-    SphereRebound as SphereRebound,
-    sphere_rebound as sphere_rebound,
-)
-from ._restitution import (
-    RULE_KINDS as RULE_KINDS,
-    AbstractRule as AbstractRule,
-    Ivanov as Ivanov,
-    Newton as Newton,
-    Poisson as Poisson,
-    RuleSpec as RuleSpec,
-    Stronge as Stronge,
-    rule_from_name as rule_from_name,
-)
-from ._solution import (
-    STATUS_NAMES as STATUS_NAMES,
-    Coefficients as Coefficients,
-    Solution as Solution,
-    Status as Status,
-    status_message as status_message,
-    status_name as status_name,
-)
-from ._solve import default_tolerances as default_tolerances, solve as solve
-from ._sweep import (
-    REGIMES as REGIMES,
-    SCENES as SCENES,
-    SweepResult as SweepResult,
-    parse_values as parse_values,
-    sweep as sweep,
-)
-from ._trajectory import ImpulsePath as ImpulsePath, impulse_path as impulse_path
+from typing import TYPE_CHECKING
 
 __version__ = "0.1.0"
+
+if TYPE_CHECKING:  # the same names, for type checkers and editors
+    from ._bodies import (
+        AbstractBody as AbstractBody,
+        Contact as Contact,
+        FixedHalfSpace as FixedHalfSpace,
+        Particle as Particle,
+        RigidBody as RigidBody,
+        Scene as Scene,
+        apply_impulse as apply_impulse,
+        box_corner_on_plane as box_corner_on_plane,
+        contact_frame as contact_frame,
+        generic_scene as generic_scene,
+        inverse_effective_mass as inverse_effective_mass,
+        relative_velocity as relative_velocity,
+        rod_on_plane as rod_on_plane,
+        sphere_on_plane as sphere_on_plane,
+        two_spheres as two_spheres,
+    )
+    from ._compliance import (
+        COMPLIANT_STATUS_NAMES as COMPLIANT_STATUS_NAMES,
+        AbstractCompliance as AbstractCompliance,
+        CompliantSolution as CompliantSolution,
+        CompliantStatus as CompliantStatus,
+        HertzMindlin as HertzMindlin,
+        LinearSpring as LinearSpring,
+        compliant_sphere_rebound as compliant_sphere_rebound,
+        default_compliant_tolerances as default_compliant_tolerances,
+        mindlin_ratio as mindlin_ratio,
+        solve_compliant as solve_compliant,
+    )
+    from ._data import (
+        DATASETS as DATASETS,
+        QUANTITIES as QUANTITIES,
+        DataError as DataError,
+        Dataset as Dataset,
+        DataWarning as DataWarning,
+        SphereSetup as SphereSetup,
+        load_csv as load_csv,
+        load_dataset as load_dataset,
+        resolve_dataset as resolve_dataset,
+    )
+    from ._fit import (
+        Comparison as Comparison,
+        FitResult as FitResult,
+        FitWarning as FitWarning,
+        compare_rules as compare_rules,
+        default_coef_bounds as default_coef_bounds,
+        default_optimizer as default_optimizer,
+        fit as fit,
+    )
+    from ._observables import (
+        OBSERVABLES as OBSERVABLES,
+        SphereRebound as SphereRebound,
+        sphere_rebound as sphere_rebound,
+    )
+    from ._restitution import (
+        RULE_KINDS as RULE_KINDS,
+        AbstractRule as AbstractRule,
+        Ivanov as Ivanov,
+        Newton as Newton,
+        Poisson as Poisson,
+        RuleSpec as RuleSpec,
+        Stronge as Stronge,
+        rule_from_name as rule_from_name,
+    )
+    from ._solution import (
+        STATUS_NAMES as STATUS_NAMES,
+        Coefficients as Coefficients,
+        Solution as Solution,
+        Status as Status,
+        status_message as status_message,
+        status_name as status_name,
+    )
+    from ._solve import default_tolerances as default_tolerances, solve as solve
+    from ._sweep import (
+        REGIMES as REGIMES,
+        SCENES as SCENES,
+        SweepResult as SweepResult,
+        parse_values as parse_values,
+        sweep as sweep,
+    )
+    from ._trajectory import ImpulsePath as ImpulsePath, impulse_path as impulse_path
+
+# module -> the public names it defines
+_EXPORTS: dict[str, tuple[str, ...]] = {
+    "._bodies": (
+        "AbstractBody",
+        "Contact",
+        "FixedHalfSpace",
+        "Particle",
+        "RigidBody",
+        "Scene",
+        "apply_impulse",
+        "box_corner_on_plane",
+        "contact_frame",
+        "generic_scene",
+        "inverse_effective_mass",
+        "relative_velocity",
+        "rod_on_plane",
+        "sphere_on_plane",
+        "two_spheres",
+    ),
+    "._compliance": (
+        "COMPLIANT_STATUS_NAMES",
+        "AbstractCompliance",
+        "CompliantSolution",
+        "CompliantStatus",
+        "HertzMindlin",
+        "LinearSpring",
+        "compliant_sphere_rebound",
+        "default_compliant_tolerances",
+        "mindlin_ratio",
+        "solve_compliant",
+    ),
+    "._data": (
+        "DATASETS",
+        "QUANTITIES",
+        "DataError",
+        "Dataset",
+        "DataWarning",
+        "SphereSetup",
+        "load_csv",
+        "load_dataset",
+        "resolve_dataset",
+    ),
+    "._fit": (
+        "Comparison",
+        "FitResult",
+        "FitWarning",
+        "compare_rules",
+        "default_coef_bounds",
+        "default_optimizer",
+        "fit",
+    ),
+    "._observables": (
+        "OBSERVABLES",
+        "SphereRebound",
+        "sphere_rebound",
+    ),
+    "._restitution": (
+        "RULE_KINDS",
+        "AbstractRule",
+        "Ivanov",
+        "Newton",
+        "Poisson",
+        "RuleSpec",
+        "Stronge",
+        "rule_from_name",
+    ),
+    "._solution": (
+        "STATUS_NAMES",
+        "Coefficients",
+        "Solution",
+        "Status",
+        "status_message",
+        "status_name",
+    ),
+    "._solve": (
+        "default_tolerances",
+        "solve",
+    ),
+    "._sweep": (
+        "REGIMES",
+        "SCENES",
+        "SweepResult",
+        "parse_values",
+        "sweep",
+    ),
+    "._trajectory": (
+        "ImpulsePath",
+        "impulse_path",
+    ),
+}
+_MODULE_OF = {name: module for module, names in _EXPORTS.items() for name in names}
+
+
+def __getattr__(name: str):
+    module = _MODULE_OF.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(module, __name__), name)
+    globals()[name] = value  # later look-ups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_MODULE_OF))
+
+
+__all__ = sorted(_MODULE_OF)  # pyright: ignore[reportUnsupportedDunderAll]
