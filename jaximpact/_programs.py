@@ -1,23 +1,30 @@
-"""Traced programs kept on disk between runs of the command line.
+"""Compiled programs kept on disk between runs of the command line.
 
 JAX's persistent compilation cache stores compiled executables, but it is keyed by the lowered
 program, so every run still traces and lowers each function before it can look the executable up;
-for `jaximpact fit` and `jaximpact paper` tracing costs more than the rest of a cached run. A
-`StoredProgram` is `jax.jit(fn)` that, when a store directory has been set (only the command line
-sets one, `set_store`), also keeps the traced program itself on disk, serialized with `jax.export`,
-and in a later run loads it instead of tracing again; its compilation then hits JAX's cache.
+for `jaximpact fit` and `jaximpact paper` tracing and lowering cost more than the rest of a cached
+run. A `StoredProgram` is `jax.jit(fn)` that, when a store directory has been set (only the command
+line sets one, `set_store`), also keeps the compiled executable itself on disk (XLA's serialized
+executable, `jax.experimental.serialize_executable`) and in a later run loads it instead of tracing,
+lowering and looking it up: a second run needs neither the library's modules that build the program
+(diffrax, optimistix, optax are then not imported) nor JAX's tracing machinery.
 
-A stored program is looked up by the function's name, the shapes and dtypes of its arguments, its
-static arguments, the versions of jax, jaxlib, diffrax and equinox, and a digest of this package's
-source files: any edit to the library invalidates every stored program. Anything that goes wrong on
-the way (no `flatbuffers` for serialization, an unreadable or stale file, a function `jax.export`
-cannot serialize) falls back to plain `jax.jit`: the store only ever saves time.
+A stored program is looked up by the function's name, the shapes, dtypes and weak types of its
+arguments, its static arguments, the versions of jax, jaxlib, diffrax, equinox, optimistix and
+optax, the backend (platform, its version, the device kind), the processor (an executable compiled
+for this CPU's instruction set), `XLA_FLAGS`, and a digest of this package's source files: any edit
+to the library invalidates every stored program. The store is the user's own cache directory; its
+files are read with `pickle` (as JAX's own serialization does), so it must not be shared with
+others. Anything that goes wrong on the way (an executable that cannot be serialized, an
+unreadable or stale file) falls back to plain `jax.jit`: the store only ever saves time.
 """
 
 import functools
 import hashlib
 import importlib.metadata
 import os
+import pickle
+import platform
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -27,10 +34,11 @@ import jax
 import numpy as np
 
 _STORE: Path | None = None
+_SUFFIX = ".xlaexec"
 
 
 def set_store(path: str | os.PathLike | None) -> None:
-    """Keep traced programs under `path` from now on (`None`: stop). Called by the command line."""
+    """Keep compiled programs under `path` from now on (`None`: stop). Called by the command line."""
     global _STORE
     _STORE = None if path is None else Path(path)
 
@@ -40,14 +48,30 @@ def store() -> Path | None:
     return _STORE
 
 
+def _processor() -> str:
+    # An executable is compiled for the host's instruction set: a cache directory shared between
+    # machines (a network home) must not hand one machine's code to another.
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+            lines = f.read().splitlines()
+        wanted = ("model name", "flags", "Features", "CPU part")
+        return "|".join(sorted({x for x in lines if x.split(":")[0].strip() in wanted}))
+    except OSError:
+        return f"{platform.machine()}|{platform.processor()}"
+
+
 @functools.cache
 def _environment_digest() -> str:
     h = hashlib.sha256()
-    for dist in ("jax", "jaxlib", "diffrax", "equinox", "optimistix"):
+    for dist in ("jax", "jaxlib", "diffrax", "equinox", "optimistix", "optax"):
         try:
             h.update(f"{dist}={importlib.metadata.version(dist)};".encode())
         except importlib.metadata.PackageNotFoundError:
             h.update(f"{dist}=?;".encode())
+    device = jax.devices()[0]
+    h.update(f"{device.platform};{device.device_kind};{device.client.platform_version};".encode())
+    h.update(os.environ.get("XLA_FLAGS", "").encode())
+    h.update(_processor().encode())
     package = Path(__file__).resolve().parent
     for source in sorted(package.glob("*.py")):
         h.update(source.name.encode())
@@ -61,14 +85,18 @@ def _signature(args: tuple, static: dict) -> str:
     x64 = str(jax.dtypes.canonicalize_dtype(np.float64))
     parts = [str(treedef), repr(sorted(static.items())), x64]
     for x in leaves:
-        # Arrays carry their own shape and dtype; converting them would cost a dispatch per call.
-        a = x if hasattr(x, "dtype") and hasattr(x, "shape") else np.asarray(x)
-        parts.append(f"{a.dtype}{tuple(a.shape)}")
+        if hasattr(x, "dtype") and hasattr(x, "shape"):
+            # Arrays carry their own shape and dtype; converting them would cost a dispatch per call.
+            weak = bool(getattr(x, "weak_type", False))
+            parts.append(f"{x.dtype}{tuple(x.shape)}{'w' if weak else ''}")
+        else:  # a Python scalar: weakly typed
+            parts.append(f"{type(x).__name__}{np.asarray(x).dtype}w")
     return "|".join(parts)
 
 
 class StoredProgram:
-    """`jax.jit(fn, static_argnames=...)`, whose traced program is kept in the store when one is set.
+    """`jax.jit(fn, static_argnames=...)`, whose compiled executable is kept in the store when one
+    is set.
 
     Static arguments are passed by keyword. Without a store this is exactly the jitted function.
     """
@@ -87,22 +115,26 @@ class StoredProgram:
         ).hexdigest()[:32]
         call = self._loaded.get(key)
         if call is None:
-            call = self._load_or_export(directory / f"{self.name}-{key}.jaxexport", args, static)
+            call = self._load_or_compile(directory / f"{self.name}-{key}{_SUFFIX}", args, static)
             self._loaded[key] = call
         return call(*args)
 
-    def _load_or_export(self, path: Path, args: tuple, static: dict) -> Callable:
+    def _load_or_compile(self, path: Path, args: tuple, static: dict) -> Callable:
         try:
-            from jax import export
+            from jax.experimental import serialize_executable
 
             try:
-                exported = export.deserialize(bytearray(path.read_bytes()))
+                payload, in_tree, out_tree = pickle.loads(path.read_bytes())
+                return serialize_executable.deserialize_and_load(payload, in_tree, out_tree)
             except FileNotFoundError:
-                exported = export.export(self.jitted)(*args, **static)
-                _write_atomically(path, exported.serialize())
-            return jax.jit(exported.call)
+                compiled = self.jitted.lower(*args, **static).compile()
         except Exception:  # the store is an optimisation: any failure means tracing as usual
             return functools.partial(self.jitted, **static)
+        try:
+            _write_atomically(path, pickle.dumps(serialize_executable.serialize(compiled)))
+        except Exception:  # not serializable (XLA cannot serialize some CPU kernels): not stored
+            pass
+        return compiled
 
 
 def _write_atomically(path: Path, data: bytes | bytearray) -> None:

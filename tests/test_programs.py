@@ -63,3 +63,44 @@ def test_a_damaged_file_falls_back_to_tracing(store):
     out = StoredProgram(_counting(traces), "damaged", static_argnames=("scale",))(x, x, scale=1.0)
     np.testing.assert_array_equal(out["prod"], x * x)
     assert len(traces) == 2
+
+
+def test_a_program_xla_cannot_serialize_runs_compiled_once_and_is_not_stored(store, monkeypatch):
+    # Some XLA CPU kernels cannot be serialized (in the fit's program a sort did not: "`LessThan` is
+    # not serializable"): the program still runs, traced and compiled once, and nothing is written.
+    from jax.experimental import serialize_executable
+
+    def refuse(compiled):
+        raise RuntimeError("UNIMPLEMENTED: `LessThan` is not serializable.")
+
+    monkeypatch.setattr(serialize_executable, "serialize", refuse)
+    traces = []
+    prog = StoredProgram(_counting(traces), "unserializable", static_argnames=("scale",))
+    x = np.arange(3.0)
+    np.testing.assert_array_equal(prog(x, x, scale=1.0)["prod"], x * x)
+    np.testing.assert_array_equal(prog(x, x, scale=1.0)["sum"], 2 * x)
+    assert len(traces) == 1
+    assert not list(store.iterdir())
+
+
+def test_a_stored_program_is_an_executable_not_a_trace(store):
+    # The file holds the compiled executable: loading it neither traces nor compiles.
+    import jax
+
+    x = np.arange(5.0)
+    StoredProgram(lambda x: jnp.cumsum(x) * 2.0, "exe")(x)
+    (path,) = store.iterdir()
+    assert path.suffix == ".xlaexec"
+    with jax.log_compiles(True):
+        import logging
+
+        records = []
+        handler = logging.Handler()
+        handler.emit = records.append  # type: ignore[method-assign]
+        logging.getLogger("jax").addHandler(handler)
+        try:
+            out = StoredProgram(lambda x: 1 / 0, "exe")(x)  # would fail if traced
+        finally:
+            logging.getLogger("jax").removeHandler(handler)
+    np.testing.assert_array_equal(out, np.cumsum(x) * 2.0)
+    assert not [r for r in records if "Compiling" in r.getMessage()]
