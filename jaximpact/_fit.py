@@ -17,16 +17,18 @@ onto the box `mu >= 0`, `lo <= coefficient <= hi`, so an optimum on a bound is r
 **The optimiser.** (1) a coarse grid over the free parameters picks the starts (the given or default
 start is always one of them); (2) an optax optimiser (default Adam with a decaying step) runs from
 all starts at once; (3) a few projected Levenberg-Marquardt steps polish every start to the precision
-of the dtype; the best start wins.
+of the dtype; the best start wins. All three, and the final evaluation at the best start, run inside
+one compiled program (one `lax.while_loop`, one evaluation of the model per iteration), so a fit is
+one call of it rather than one call per iteration; the program takes the rule as data, so one
+compilation serves all four rules, per particle flag, dtype, number of starts and padded size.
 
 **Gradients: forward mode.** Every step needs the Jacobian of the `n` residuals with respect to at
 most two parameters, so it is computed in forward mode (`jax.jvp` with one tangent per parameter, two
 passes) rather than in reverse mode (one pass per residual). The sphere's contact matrix is
-tangentially isotropic, so its slip never turns and every point is solved in closed form; should a
-3-D solve ever reach the integrator, the fit passes `adjoint=diffrax.ForwardMode()` so that forward
-mode goes through it. One function (residuals and Jacobian, vmapped over the starts) is compiled
-per rule, per particle flag and per dtype; data are padded to a multiple of 32 rows (padding has
-weight 0) so that data sets of similar size share the compiled function.
+tangentially isotropic, so its slip never turns and every point is solved in closed form (the fit
+asks `sphere_rebound` for `path="closed_form"`, which `path="auto"` would choose too, so that the
+integrator is not compiled into the program). Data are padded to a multiple of 32 rows (padding has
+weight 0) so that data sets of similar size share the compiled program.
 
 **Standard errors** come from the Gauss-Newton approximation of the Hessian at the optimum: with `J`
 the Jacobian of the weighted residuals with respect to the free natural parameters,
@@ -47,18 +49,22 @@ import os
 import sys
 import warnings
 from collections.abc import Iterable, Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import diffrax as dfx
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from ._data import QUANTITIES, Dataset, DataWarning, SphereSetup, check_values, resolve_dataset
-from ._observables import OBSERVABLES, sphere_rebound
 from ._programs import StoredProgram
 from ._restitution import RULE_KINDS, RULES, AbstractRule, RuleSpec
+
+if TYPE_CHECKING:
+    import optax
+
+# optax and the model's modules (`_observables`, `_solve`, diffrax) are imported where they are
+# used: a `jaximpact fit` whose compiled programs are stored loads them without tracing, and then
+# needs neither.
 
 __all__ = [
     "Comparison",
@@ -108,7 +114,13 @@ def _rule_class(rule) -> type[AbstractRule]:
 def _predict_one(theta, angle, speed, qidx, body, kind, particle):
     """The model value of one row (angle, speed, quantity index) for natural parameters `theta`.
     The rule is data (`RuleSpec(kind, coefficient)`): one compiled evaluation serves all four rules
-    (`compare_rules`, `jaximpact fit` with every rule, compile once)."""
+    (`compare_rules`, `jaximpact fit` with every rule, compile once).
+
+    `path="closed_form"`: a sphere's contact matrix is tangentially isotropic, so its slip never
+    turns and `path="auto"` would return the closed form too, but it would also build the
+    integrator's branch into every compiled program of the fit."""
+    from ._observables import sphere_rebound
+
     o = sphere_rebound(
         angle,
         speed,
@@ -119,9 +131,10 @@ def _predict_one(theta, angle, speed, qidx, body, kind, particle):
         inertia=body[2],
         particle=particle,
         throw=False,
-        adjoint=dfx.ForwardMode(),
+        path="closed_form",
     )
-    return jnp.stack([o.get(name) for name in OBSERVABLES])[qidx]
+    # QUANTITIES: the observables of `sphere_rebound`, in the order `_Model.rows` indexes them.
+    return jnp.stack([o.get(name) for name in QUANTITIES])[qidx]
 
 
 def _evaluate_rows(theta, angle, speed, qidx, weight, value, body, kind, *, particle):
@@ -145,8 +158,8 @@ def _evaluate_rows(theta, angle, speed, qidx, weight, value, body, kind, *, part
     return r, weight[None, :, None] * tangents.reshape(S, B, 2), pred
 
 
-# Jitted; the command line also keeps its traced program between runs (tracing it costs more than a
-# whole cached `jaximpact fit` otherwise).
+# The model at given parameters, outside the fit's program (`FitResult.predict`, the figures of
+# `jaximpact fit --plot`); the command line keeps its compiled program between runs too.
 _evaluate = StoredProgram(_evaluate_rows, "fit_evaluate", static_argnames=("particle",))
 
 
@@ -171,8 +184,7 @@ class _Model:
 
     def evaluate(self, theta, rows):
         """`theta` `(S, 2)` natural parameters; `rows` padded arrays. Returns numpy `r, J, pred`."""
-        # numpy arguments: the fit calls this about 300 times per rule, and building JAX arrays
-        # from Python values first costs more than the evaluation itself.
+        # numpy arguments: building JAX arrays from Python values first would cost a dispatch each.
         theta = np.asarray(theta, self.dtype)
         r, J, pred = _evaluate(
             theta, *rows, self.body, self.kind, particle=bool(self.setup.particle)
@@ -185,7 +197,7 @@ class _Model:
         size = self.size
         if n > size:
             raise ValueError(f"internal: {n} rows do not fit a batch of {size}")
-        qidx = np.array([OBSERVABLES.index(q) for q in quantity], dtype=np.int32)
+        qidx = np.array([QUANTITIES.index(q) for q in quantity], dtype=np.int32)
         weight = np.ones(n) if weight is None else np.asarray(weight, float)
         value = np.zeros(n) if value is None else np.asarray(value, float)
 
@@ -243,50 +255,272 @@ def _bounds(coef_bounds) -> np.ndarray:
     return np.array([[0.0, np.inf], [float(lo), float(hi)]])
 
 
-def _to_natural(z, bounds):
-    mu = np.logaddexp(0.0, z[..., 0])  # softplus
-    lo, hi = bounds[1]
-    coef = lo + (hi - lo) / (1.0 + np.exp(-z[..., 1]))
-    return np.stack([mu, coef], axis=-1)
-
-
-def _dnatural_dz(z, bounds):
-    lo, hi = bounds[1]
-    sig0 = 1.0 / (1.0 + np.exp(-z[..., 0]))
-    sig1 = 1.0 / (1.0 + np.exp(-z[..., 1]))
-    return np.stack([sig0, (hi - lo) * sig1 * (1.0 - sig1)], axis=-1)
-
-
-def _to_unconstrained(theta, bounds, dtype):
-    """Inverse of `_to_natural`, clipped away from the bounds by a few ulps."""
-    eps = float(np.finfo(dtype).eps)
-    mu = np.maximum(theta[..., 0], 1e3 * eps)
-    z0 = mu + np.log(-np.expm1(-mu))  # inverse softplus
-    lo, hi = bounds[1]
-    u = np.clip((theta[..., 1] - lo) / (hi - lo), 1e3 * eps, 1.0 - 1e3 * eps)
-    z1 = np.log(u) - np.log1p(-u)
-    return np.stack([z0, z1], axis=-1)
-
-
 # ---------------------------------------------------------------------------------- the optimiser
 
 
+@functools.cache
 def default_optimizer() -> optax.GradientTransformation:
     """The default optax optimiser of [`jaximpact.fit`][]: Adam on the unconstrained variables with a
     step of 0.2 halving every 60 iterations."""
-    return _DEFAULT_OPTIMIZER
+    import optax
+
+    return optax.adam(optax.exponential_decay(0.2, transition_steps=60, decay_rate=0.5))
 
 
-_DEFAULT_OPTIMIZER = optax.adam(optax.exponential_decay(0.2, transition_steps=60, decay_rate=0.5))
-_JITTED_UPDATES: dict[int, tuple[Any, Any]] = {}
+# The phases of the fit's program, one evaluation of the model per iteration of its loop.
+_GRID, _OPTAX, _LM_START, _LM, _FINAL, _DONE = range(6)
 
 
-def _jitted_update(optimizer):
+def _fit_rows(
+    grid, n_grid, start, angle, speed, qidx, weight, value, body, kind, mask, bounds, max_iter,
+    polish_iter, *, particle, optimizer
+):  # fmt: skip
+    """The whole fit of one rule as one compiled program (module docstring, "the optimiser"), so
+    that a fit is one call rather than one call per iteration.
+
+    One `lax.while_loop` runs the phases in turn, each iteration evaluating the model once (so the
+    program holds one copy of it): (1) the coarse grid, `S` points per iteration, and the choice of
+    the `S` starts; (2) the optax stage from every start at once; (3) the projected
+    Levenberg-Marquardt polish of every start; (4) the residuals, Jacobian and model values at the
+    best start.
+
+    `grid` `(chunks, S, 2)`: the grid's first `n_grid` points in chunks of `S` (the rest repeats
+    the last point); `start` `(2,)`: the given or default start; `mask` `(2,)`: which parameters
+    are fitted; `bounds` `(2, 2)`: `[[0, inf], [lo, hi]]`. Returns `(theta, loss, iterations,
+    converged)` per start (the polished parameters, their loss, the optax plus polishing
+    iterations, whether the polish stopped on its criteria) and `(r, J, pred)` at the best start.
+    """
+    optimizer = default_optimizer() if optimizer is None else optimizer
+    dtype = start.dtype
+    f64 = dtype == jnp.float64
+    tol = 1e-10 if f64 else 1e-4
+    gtol = 1e-8 if f64 else 1e-4
+    stall_tol = 1e-9 if f64 else 1e-5
+    eps = float(jnp.finfo(dtype).eps)
+    chunks, S = grid.shape[0], grid.shape[1]
+    B = angle.shape[0]
+    lo, hi = bounds[:, 0], bounds[:, 1]
+    clo, chi = bounds[1, 0], bounds[1, 1]
+    eye = jnp.eye(2, dtype=dtype)
+    flat_grid = grid.reshape(chunks * S, 2)
+    n_chunks = (n_grid + S - 1) // S
+
+    def natural(z):
+        mu = jnp.logaddexp(0.0, z[:, 0])  # softplus
+        return jnp.stack([mu, clo + (chi - clo) / (1.0 + jnp.exp(-z[:, 1]))], axis=-1)
+
+    def dnatural_dz(z):
+        sig = 1.0 / (1.0 + jnp.exp(-z))
+        return jnp.stack([sig[:, 0], (chi - clo) * sig[:, 1] * (1.0 - sig[:, 1])], axis=-1)
+
+    def unconstrained(theta):  # the inverse of `natural`, clipped away from the bounds
+        mu = jnp.maximum(theta[:, 0], 1e3 * eps)
+        u = jnp.clip((theta[:, 1] - clo) / (chi - clo), 1e3 * eps, 1.0 - 1e3 * eps)
+        return jnp.stack([mu + jnp.log(-jnp.expm1(-mu)), jnp.log(u) - jnp.log1p(-u)], axis=-1)
+
+    def choose_starts(grid_loss):
+        # The given start, then the grid points by increasing loss (ties in grid order), skipping
+        # any within np.allclose of the start (the grid's points are far apart from one another);
+        # short of points, the last one chosen repeats. Ranks by counting, not by sorting: XLA's
+        # CPU sort is not serializable, and the program is stored compiled (`StoredProgram`).
+        G = chunks * S
+        valid = jnp.arange(G) < n_grid
+        near = jnp.all(jnp.abs(flat_grid - start) <= 1e-8 + 1e-5 * jnp.abs(start), axis=-1)
+        ok = valid & ~near
+        losses = jnp.where(ok & jnp.isfinite(grid_loss), grid_loss, jnp.inf)
+        index = jnp.arange(G)
+        before = (losses[None, :] < losses[:, None]) | (
+            (losses[None, :] == losses[:, None]) & (index[None, :] < index[:, None])
+        )
+        rank = jnp.sum(before & ok[None, :], axis=-1)  # among the eligible points
+        count = jnp.minimum(jnp.sum(ok), S - 1)
+        slot = jnp.minimum(jnp.arange(S - 1), jnp.maximum(count - 1, 0))
+        onehot = ok[None, :] & (rank[None, :] == slot[:, None])
+        picked = jnp.sum(jnp.where(onehot[:, :, None], flat_grid[None], 0.0), axis=1)
+        picked = jnp.where(count > 0, picked, start)
+        return jnp.concatenate([start[None], picked], axis=0)
+
+    def lm_trial(theta, r, J, lam, done):
+        g = jnp.einsum("sbk,sb->sk", J, r)
+        H = jnp.einsum("sbk,sbl->skl", J, J)
+        blocked = ((theta <= lo) & (g > 0)) | ((theta >= hi) & (g < 0))
+        free = mask[None, :] & ~blocked
+        done = done | ~jnp.any(free, axis=-1)
+        d = jnp.diagonal(H, axis1=1, axis2=2)
+        d = jnp.where(d > 0, d, 1.0)
+        # The damped normal equations on the free parameters: the rows and columns of the others
+        # are the identity's, with a zero right-hand side, so their step is zero.
+        both = free[:, :, None] & free[:, None, :]
+        A = jnp.where(both, H + lam[:, None, None] * d[:, :, None] * eye, eye)
+        rhs = jnp.where(free, g, 0.0)
+        step = -_solve_2x2(A, rhs)
+        singular = ~jnp.all(jnp.isfinite(step), axis=-1, keepdims=True)
+        step = jnp.where(singular, -rhs / (lam[:, None] * d), step)
+        step = jnp.where(free & ~done[:, None], step, 0.0)
+        return jnp.where(mask[None, :], jnp.clip(theta + step, lo, hi), theta), done
+
+    def iteration(c):
+        phase = c["phase"]
+        at = lambda p, x, y: jnp.where(phase == p, x, y)  # noqa: E731
+        trial, lm_done = lm_trial(c["theta"], c["r"], c["J"], c["lam"], c["done"])
+        theta_optax = jnp.where(mask[None, :], natural(c["z"]), c["fixed"])
+        best = jnp.argmin(jnp.where(jnp.isfinite(c["loss"]), c["loss"], jnp.inf))
+        point = at(_GRID, grid[jnp.minimum(c["chunk"], chunks - 1)], trial)
+        point = at(_OPTAX, theta_optax, point)
+        point = at(_LM_START, c["best_theta"], point)
+        point = at(_FINAL, jnp.broadcast_to(c["theta"][best], (S, 2)), point)
+        r, J, pred = _evaluate_rows(
+            point, angle, speed, qidx, weight, value, body, kind, particle=particle
+        )
+        # The model is elementwise over the rows: without a barrier XLA fuses a copy of it into
+        # each of the many consumers below (compiling it several times over).
+        r, J, pred = jax.lax.optimization_barrier((r, J, pred))
+        loss = jnp.sum(r * r, axis=-1)
+        finite = jnp.isfinite(loss)
+        out = dict(c)
+
+        # (1) the grid, then the starts
+        grid_loss = jax.lax.dynamic_update_slice(
+            c["grid_loss"], loss, (jnp.minimum(c["chunk"], chunks - 1) * S,)
+        )
+        theta0 = choose_starts(grid_loss)
+        z0 = unconstrained(theta0)
+        grid_end = (phase == _GRID) & (c["chunk"] + 1 >= n_chunks)
+        out["grid_loss"] = at(_GRID, grid_loss, c["grid_loss"])
+        out["chunk"] = c["chunk"] + (phase == _GRID)
+        out["fixed"] = jnp.where(grid_end, theta0, c["fixed"])
+        out["best_theta"] = jnp.where(grid_end, theta0, c["best_theta"])
+        out["z"] = jnp.where(grid_end, z0, c["z"])
+        init = optimizer.init(z0)
+        out["state"] = jax.tree_util.tree_map(
+            lambda a, b: jnp.where(grid_end, a, b), init, c["state"]
+        )
+
+        # (2) optax on the unconstrained variables; the best point seen per start is kept. It
+        # stops after _STALL iterations without progress of any start, or when every gradient
+        # is small.
+        improved = finite & (loss < c["best_loss"])
+        gain = finite & (loss < c["best_loss"] * (1.0 - stall_tol) - stall_tol**2)
+        stalled = jnp.where(jnp.any(gain), 0, c["stalled"] + 1)
+        gz = jnp.einsum("sbk,sb->sk", J, r) * dnatural_dz(c["z"]) * mask[None, :]
+        gz = jnp.where(jnp.isfinite(gz), gz, 0.0)
+        updates, state = optimizer.update(gz, c["state"], c["z"])
+        in_optax = phase == _OPTAX
+        stop = (stalled >= _STALL) | jnp.all(
+            jnp.max(jnp.abs(gz), axis=-1) <= gtol * jnp.maximum(loss, gtol)
+        )
+        out["best_loss"] = jnp.where(in_optax & improved, loss, c["best_loss"])
+        out["best_theta"] = jnp.where(
+            (in_optax & improved)[:, None], theta_optax, out["best_theta"]
+        )
+        out["stalled"] = jnp.where(in_optax, stalled, c["stalled"])
+        out["z"] = jnp.where(in_optax, c["z"] + updates, out["z"])
+        out["state"] = jax.tree_util.tree_map(
+            lambda a, b: jnp.where(in_optax, a, b), state, out["state"]
+        )
+        out["optax_iters"] = c["optax_iters"] + in_optax
+        optax_end = in_optax & (stop | (c["optax_iters"] + 1 >= max_iter))
+
+        # (3) Levenberg-Marquardt in the natural parameters: a start stops on a small step, a
+        # small gain or a tiny loss after an accepted step, or on a small step or a damping
+        # beyond 1e12 after a rejected one.
+        in_lm = phase == _LM
+        active = ~lm_done
+        better = (loss <= c["loss"]) & active & jnp.all(jnp.isfinite(r), axis=-1)
+        moved = jnp.abs(trial - c["theta"])
+        small_step = jnp.all(moved <= tol * (jnp.abs(c["theta"]) + tol), axis=-1)
+        small_gain = (c["loss"] - loss) <= tol * tol * jnp.maximum(c["loss"], tol**4)
+        tiny_loss = loss <= (tol**4) * max(B, 1)
+        stops = jnp.where(
+            better, small_step | small_gain | tiny_loss, small_step | (c["lam"] > 1e12)
+        )
+        take = (phase == _LM_START) | (in_lm & better)  # (S,): the evaluated point is kept
+        out["theta"] = jnp.where(take[:, None], point, c["theta"])
+        out["r"] = jnp.where(take[:, None], r, c["r"])
+        out["J"] = jnp.where(take[:, None, None], J, c["J"])
+        out["loss"] = jnp.where(take, loss, c["loss"])
+        lam = jnp.where(better, jnp.maximum(c["lam"] / 5.0, 1e-12), c["lam"] * 8.0)
+        out["lam"] = jnp.where(in_lm & active, lam, c["lam"])
+        done = lm_done | (active & stops)
+        out["done"] = jnp.where(in_lm, done, c["done"])
+        out["lm_iters"] = c["lm_iters"] + (in_lm & active)
+        out["k"] = c["k"] + in_lm
+        lm_end = in_lm & ((c["k"] + 1 >= polish_iter) | jnp.all(done))
+
+        # (4) the best start's residuals, Jacobian and model values
+        in_final = phase == _FINAL
+        out["final"] = jax.tree_util.tree_map(
+            lambda a, b: jnp.where(in_final, a, b), (r[0], J[0], pred[0]), c["final"]
+        )
+
+        after_lm_start = jnp.where(polish_iter > 0, _LM, _FINAL)
+        after_grid = jnp.where(max_iter > 0, _OPTAX, _LM_START)
+        nxt = phase
+        nxt = jnp.where(grid_end, after_grid, nxt)
+        nxt = jnp.where(optax_end, _LM_START, nxt)
+        nxt = jnp.where(phase == _LM_START, after_lm_start, nxt)
+        nxt = jnp.where(lm_end, _FINAL, nxt)
+        nxt = jnp.where(in_final, _DONE, nxt)
+        out["phase"] = nxt
+        return out
+
+    zeros = jnp.zeros((S, 2), dtype)
+    c = {
+        "phase": jnp.asarray(_GRID, jnp.int32),
+        "chunk": jnp.zeros((), jnp.int32),
+        "grid_loss": jnp.full((chunks * S,), jnp.inf, dtype),
+        "fixed": zeros,
+        "z": zeros,
+        "state": optimizer.init(zeros),
+        "best_theta": zeros,
+        "best_loss": jnp.full((S,), jnp.inf, dtype),
+        "stalled": jnp.zeros((), jnp.int32),
+        "optax_iters": jnp.zeros((), jnp.int32),
+        "theta": zeros,
+        "r": jnp.zeros((S, B), dtype),
+        "J": jnp.zeros((S, B, 2), dtype),
+        "loss": jnp.full((S,), jnp.inf, dtype),
+        "lam": jnp.full((S,), 1e-3, dtype),
+        "done": jnp.zeros((S,), bool),
+        "lm_iters": jnp.zeros((S,), jnp.int32),
+        "k": jnp.zeros((), jnp.int32),
+        "final": (jnp.zeros((B,), dtype), jnp.zeros((B, 2), dtype), jnp.zeros((B,), dtype)),
+    }
+    c = jax.lax.while_loop(lambda c: c["phase"] != _DONE, iteration, c)
+    iters = c["optax_iters"] + c["lm_iters"]
+    return (c["theta"], c["loss"], iters, c["done"]), c["final"]
+
+
+def _solve_2x2(A, b):
+    """`A x = b` for a batch of 2x2 systems, by Gaussian elimination with partial pivoting (the
+    result LAPACK's LU gives; written out, the compiled program calls no LAPACK kernel)."""
+    swap = jnp.abs(A[:, 1, 0]) > jnp.abs(A[:, 0, 0])
+    P = jnp.where(swap[:, None, None], A[:, ::-1, :], A)
+    c = jnp.where(swap[:, None], b[:, ::-1], b)
+    l21 = P[:, 1, 0] / P[:, 0, 0]
+    u22 = P[:, 1, 1] - l21 * P[:, 0, 1]
+    x2 = (c[:, 1] - l21 * c[:, 0]) / u22
+    x1 = (c[:, 0] - P[:, 0, 1] * x2) / P[:, 0, 0]
+    return jnp.stack([x1, x2], axis=-1)
+
+
+# The default optimiser's program is stored by the command line (`StoredProgram`); another optax
+# optimiser is closed over by its own jitted program, kept per optimiser object.
+_fit_default = StoredProgram(
+    functools.partial(_fit_rows, optimizer=None), "fit", static_argnames=("particle",)
+)
+_FIT_PROGRAMS: dict[int, tuple[Any, Any]] = {}
+
+
+def _fit_program(optimizer):
+    if optimizer is None or optimizer is default_optimizer():
+        return _fit_default
     key = id(optimizer)
-    hit = _JITTED_UPDATES.get(key)
+    hit = _FIT_PROGRAMS.get(key)
     if hit is None or hit[0] is not optimizer:
-        hit = (optimizer, jax.jit(optimizer.update))
-        _JITTED_UPDATES[key] = hit
+        fn = functools.partial(_fit_rows, optimizer=optimizer)
+        hit = (optimizer, jax.jit(fn, static_argnames=("particle",)))
+        _FIT_PROGRAMS[key] = hit
     return hit[1]
 
 
@@ -326,71 +560,6 @@ def _isatty(stream) -> bool:
         return bool(stream.isatty())
     except (AttributeError, ValueError):
         return False
-
-
-def _loss(r):
-    return np.sum(r * r, axis=-1)
-
-
-def _lm_polish(model, rows, theta, mask, bounds, tol, max_iter, progress):
-    """Projected Levenberg-Marquardt on every start at once, in the natural parameters.
-
-    Returns `(theta, loss, iterations, converged)` per start."""
-    S = theta.shape[0]
-    lo, hi = bounds[:, 0], bounds[:, 1]
-    r, J, _ = model.evaluate(theta, rows)
-    loss = _loss(r)
-    lam = np.full(S, 1e-3)
-    done = np.zeros(S, bool)
-    iters = np.zeros(S, int)
-    for _ in range(max_iter):
-        if np.all(done):
-            break
-        g = np.einsum("sbk,sb->sk", J, r)
-        H = np.einsum("sbk,sbl->skl", J, J)
-        at_lo = (theta <= lo) & (g > 0)
-        at_hi = (theta >= hi) & (g < 0)
-        free = mask[None, :] & ~(at_lo | at_hi)
-        step = np.zeros_like(theta)
-        for s in range(S):
-            if done[s]:
-                continue
-            f = free[s]
-            if not np.any(f):
-                done[s] = True
-                continue
-            Hf = H[s][np.ix_(f, f)]
-            gf = g[s][f]
-            d = np.diag(Hf).copy()
-            d = np.where(d > 0, d, 1.0)
-            try:
-                step[s, f] = -np.linalg.solve(Hf + lam[s] * np.diag(d), gf)
-            except np.linalg.LinAlgError:
-                step[s, f] = -gf / (lam[s] * d)
-        trial = np.clip(theta + step, lo, hi)
-        trial = np.where(mask[None, :], trial, theta)
-        r_t, J_t, _ = model.evaluate(trial, rows)
-        loss_t = _loss(r_t)
-        better = (loss_t <= loss) & ~done & np.all(np.isfinite(r_t), axis=-1)
-        moved = np.abs(trial - theta)
-        small_step = np.all(moved <= tol * (np.abs(theta) + tol), axis=-1)
-        small_gain = (loss - loss_t) <= tol * tol * np.maximum(loss, tol**4)
-        tiny_loss = loss_t <= (tol**4) * max(rows[3].shape[0], 1)
-        for s in range(S):
-            if done[s]:
-                continue
-            iters[s] += 1
-            if better[s]:
-                if (small_step[s] or small_gain[s]) or tiny_loss[s]:
-                    done[s] = True
-                theta[s], r[s], J[s], loss[s] = trial[s], r_t[s], J_t[s], loss_t[s]
-                lam[s] = max(lam[s] / 5.0, 1e-12)
-            else:
-                if small_step[s] or lam[s] > 1e12:
-                    done[s] = True
-                lam[s] *= 8.0
-        progress.update(1)
-    return theta, loss, iters, done
 
 
 # -------------------------------------------------------------------------------------- results
@@ -474,9 +643,9 @@ class FitResult:
 
     def predict(self, angle_deg, quantity: str, speed_m_s=None) -> np.ndarray:
         """The fitted model's `quantity` at the given angles (and speeds: default the data's mean)."""
-        if quantity not in OBSERVABLES:
+        if quantity not in QUANTITIES:
             raise ValueError(
-                f"unknown quantity {quantity!r}: expected one of {', '.join(OBSERVABLES)}"
+                f"unknown quantity {quantity!r}: expected one of {', '.join(QUANTITIES)}"
             )
         if speed_m_s is None:
             speed_m_s = float(np.mean(self.speed_m_s))
@@ -701,7 +870,6 @@ def fit(
         raise ValueError(f"fit: dtype must be float32 or float64, got {dtype}")
     if dtype == jnp.float64 and _float_dtype() != jnp.float64:
         raise ValueError("fit: dtype float64 needs jax_enable_x64 (the library never sets it)")
-    tol = 1e-10 if dtype == jnp.float64 else 1e-4
     size = max(_PAD, -(-len(selected) // _PAD) * _PAD)
     model = _Model(rule_cls, selected.setup, dtype, starts, size)
     present = selected.quantities()
@@ -719,16 +887,15 @@ def fit(
     )
     bar = _Progress(progress, max_iter + polish_iter, f"fit {rule_cls.name}")
     try:
-        theta, loss, iters, done = _optimise(
-            model, rows, start, mask, bounds, starts, optimizer, max_iter, polish_iter, tol, bar
+        theta, loss, iters, done, (r, J, pred) = _optimise(
+            model, rows, start, mask, bounds, starts, optimizer, max_iter, polish_iter, bar
         )
     finally:
         bar.close()
     best = int(np.nanargmin(np.where(np.isfinite(loss), loss, np.inf)))
     theta_b = theta[best]
-    r, J, pred = model.evaluate(np.tile(theta_b[None], (starts, 1)), rows)
     n_all = len(selected)
-    r, J, pred = r[0, :n_all], J[0, :n_all], pred[0, :n_all]
+    r, J, pred = r[:n_all], J[:n_all], pred[:n_all]  # at theta_b, from the program
     n = int(np.sum(w > 0))  # points that count (a quantity may be given weight 0)
     rss = float(np.sum(r * r))
     k = int(np.sum(mask))
@@ -829,74 +996,40 @@ def fit(
     )
 
 
-def _grid_starts(model, rows, start, mask, bounds, nstarts):
-    """The given start plus the best `nstarts - 1` distinct points of a coarse grid of the free
-    parameters, evaluated `nstarts` at a time (the compiled batch)."""
+def _optimise(model, rows, start, mask, bounds, nstarts, optimizer, max_iter, polish_iter, bar):
+    """Runs the fit's program (`_fit_rows`). Returns numpy `(theta, loss, iterations, converged)`
+    per start and `(r, J, pred)` at the best start."""
     lo, hi = bounds[1]
     mus = np.array(_MU_GRID) if mask[0] else np.array([start[0]])
     coefs = lo + (hi - lo) * np.array(_COEF_GRID) if mask[1] else np.array([start[1]])
     grid = np.array([[m, c] for m in mus for c in coefs])
-    losses = []
-    for i in range(0, len(grid), nstarts):
-        chunk = grid[i : i + nstarts]
-        padded = np.concatenate([chunk, np.tile(chunk[-1:], (nstarts - len(chunk), 1))])
-        r, _, _ = model.evaluate(padded, rows)
-        losses.append(_loss(r)[: len(chunk)])
-    losses = np.concatenate(losses)
-    losses = np.where(np.isfinite(losses), losses, np.inf)
-    order = np.argsort(losses, kind="stable")
-    chosen = [start]
-    for i in order:
-        if len(chosen) >= nstarts:
-            break
-        if not any(np.allclose(grid[i], c) for c in chosen):
-            chosen.append(grid[i])
-    while len(chosen) < nstarts:
-        chosen.append(chosen[-1])
-    return np.array(chosen)
-
-
-def _optimise(
-    model, rows, start, mask, bounds, nstarts, optimizer, max_iter, polish_iter, tol, bar
-):
-    theta0 = _grid_starts(model, rows, start, mask, bounds, nstarts)
+    # Padded to the largest grid, so that the fitted parameters do not change the program's shapes.
+    chunks = -(-len(_MU_GRID) * len(_COEF_GRID) // nstarts)
+    padded = np.concatenate([grid, np.tile(grid[-1:], (chunks * nstarts - len(grid), 1))])
     dtype = model.dtype
-    z = _to_unconstrained(theta0, bounds, dtype)
-    fixed = theta0.copy()
-    opt = default_optimizer() if optimizer is None else optimizer
-    update = _jitted_update(opt)
-    zj = jnp.asarray(z, dtype)
-    state = opt.init(zj)
-    best_theta = theta0.copy()
-    best_loss = np.full(nstarts, np.inf)
-    iters = np.zeros(nstarts, int)
-    gtol = 1e-8 if dtype == jnp.float64 else 1e-4
-    stall_tol = 1e-9 if dtype == jnp.float64 else 1e-5
-    stalled = 0
-    for _ in range(max_iter):
-        z = np.asarray(zj, float)
-        theta = np.where(mask[None, :], _to_natural(z, bounds), fixed)
-        r, J, _ = model.evaluate(theta, rows)
-        loss = _loss(r)
-        improved = np.isfinite(loss) & (loss < best_loss)
-        gain = np.isfinite(loss) & (loss < best_loss * (1.0 - stall_tol) - stall_tol**2)
-        stalled = 0 if np.any(gain) else stalled + 1
-        best_loss = np.where(improved, loss, best_loss)
-        best_theta = np.where(improved[:, None], theta, best_theta)
-        iters += 1
-        gz = np.einsum("sbk,sb->sk", J, r) * _dnatural_dz(z, bounds) * mask[None, :]
-        gz = np.where(np.isfinite(gz), gz, 0.0)
-        bar.update(1)
-        if stalled >= _STALL or np.all(
-            np.max(np.abs(gz), axis=-1) <= gtol * np.maximum(loss, gtol)
-        ):
-            break
-        updates, state = update(jnp.asarray(gz, dtype), state, zj)
-        zj = optax.apply_updates(zj, updates)
-    theta, loss, lm_iters, done = _lm_polish(
-        model, rows, best_theta.copy(), mask, bounds, tol, polish_iter, bar
+    (theta, loss, iters, done), final = _fit_program(optimizer)(
+        padded.reshape(chunks, nstarts, 2).astype(dtype),
+        np.asarray(len(grid), np.int32),
+        np.asarray(start, dtype),
+        *rows,
+        model.body,
+        model.kind,
+        mask,
+        np.asarray(bounds, dtype),
+        np.asarray(max_iter, np.int32),
+        np.asarray(polish_iter, np.int32),
+        particle=bool(model.setup.particle),
     )
-    return theta, loss, iters + lm_iters, done
+    theta, loss, iters, done = (np.asarray(x) for x in (theta, loss, iters, done))
+    bar.update(int(np.max(iters)))
+    r, J, pred = (np.asarray(x, float) for x in final)
+    return (
+        theta.astype(float),
+        loss.astype(float),
+        iters.astype(int),
+        done.astype(bool),
+        (r, J, pred),
+    )
 
 
 # ---------------------------------------------------------------------------- rule comparison
