@@ -1,10 +1,11 @@
 """Benchmark of the command line's persistent compilation cache: `jaximpact paper`, `jaximpact fit`
 and a small `jaximpact sweep` (72 rows, all four rules), each run as the real command (a subprocess
-of the installed entry point) with a fresh, empty cache directory: the first run compiles and fills
-the cache, the second reads it, and a third run with `--no-cache` is the control (it compiles
-everything again). Wall time of the whole process, as a user sees it (Python start, `import
-jaximpact`, tracing, compiling or loading, the work), and its CPU time. `import jaximpact` is timed
-on its own in a fresh process as well.
+of the installed entry point, importing this checkout's package) with a fresh, empty cache
+directory: the first run compiles and fills the cache, the second reads it, and a third run with
+`--no-cache` is the control (it compiles everything again). Wall time of the whole process, as a
+user sees it (Python start, imports, tracing, compiling or loading, the work), and its CPU time.
+A fourth run with the filled cache is split into `import jax` and the rest, and records which heavy
+dependencies it imported. The imports are also timed on their own in fresh processes.
 
     python benchmarks/bench_cli_cache.py      # writes results/<platform>/cli_cache.json
 
@@ -12,6 +13,7 @@ on its own in a fresh process as well.
 smoke mode: every run is a fresh process that compiles for seconds).
 """
 
+import json
 import os
 import resource
 import shutil
@@ -43,6 +45,10 @@ def _env(cache_dir: Path) -> dict:
     env = {k: v for k, v in os.environ.items() if k not in ("JAXIMPACT_NO_CACHE",)}
     env.pop("JAX_COMPILATION_CACHE_DIR", None)  # the user's own JAX cache would take precedence
     env["JAXIMPACT_CACHE_DIR"] = str(cache_dir)
+    # This checkout's package, whichever checkout the installed entry point was installed from.
+    env["PYTHONPATH"] = os.pathsep.join(
+        [str(HERE.parent)] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p]
+    )
     return env
 
 
@@ -65,13 +71,56 @@ def _cache_stats(path: Path) -> dict:
     return {"entries": len(files), "bytes": sum(p.stat().st_size for p in files)}
 
 
+# What a process pays to import: `jax` alone (the floor), `jaximpact` (its names are imported on
+# first use), the modules a `fit` with stored programs needs, and every module (`import *`: what
+# `import jaximpact` cost when it imported everything).
+IMPORTS = {
+    "jax": "import jax",
+    "jaximpact": "import jaximpact",
+    "jaximpact._fit": "import jaximpact._fit",
+    "everything": "from jaximpact import *",
+}
+
+# A warm command split in two: `import jax` (the floor), then the command itself; and which of the
+# heavy dependencies it imported (a run that loads stored programs needs none of them but equinox).
+_PROFILE = r"""
+import contextlib, io, json, sys, time
+t0, c0 = time.perf_counter(), time.process_time()
+import jax
+t1, c1 = time.perf_counter(), time.process_time()
+from jaximpact._cli import main
+with contextlib.redirect_stdout(io.StringIO()):
+    rc = main(sys.argv[1:], cache=True)
+t2, c2 = time.perf_counter(), time.process_time()
+heavy = ("diffrax", "optax", "optimistix", "equinox", "scipy", "matplotlib", "lineax")
+print(json.dumps({
+    "rc": rc, "import_jax_s": t1 - t0, "import_jax_cpu_s": c1 - c0,
+    "command_s": t2 - t1, "command_cpu_s": c2 - c1,
+    "imported": sorted(m for m in heavy if m in sys.modules),
+}))
+"""
+
+
 def _import_time(env: dict, repeats: int = 3) -> dict:
-    """`import jaximpact` and `import jax` in fresh processes: the best of `repeats`, wall and CPU."""
+    """The imports of `IMPORTS` in fresh processes: the best of `repeats`, wall and CPU."""
     out = {}
-    for module in ("jaximpact", "jax"):
-        runs = [_timed([sys.executable, "-c", f"import {module}"], env) for _ in range(repeats)]
-        out[module] = {k: min(r[k] for r in runs) for k in ("wall_s", "cpu_s")}
+    for name, statement in IMPORTS.items():
+        runs = [_timed([sys.executable, "-c", statement], env) for _ in range(repeats)]
+        out[name] = {k: min(r[k] for r in runs) for k in ("wall_s", "cpu_s")}
     return out
+
+
+def _warm_profile(argv: list[str], env: dict) -> dict:
+    proc = subprocess.run(
+        [sys.executable, "-c", _PROFILE, *argv],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    if proc.returncode != 0:
+        raise RuntimeError(f"profile of {' '.join(argv)} failed: {proc.stderr[-1000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
 def measure() -> dict:
@@ -87,6 +136,7 @@ def measure() -> dict:
             first = _timed(entry + argv, env)
             stats = _cache_stats(cache)
             second = _timed(entry + argv, env)
+            profile = _warm_profile(argv, env)
             control = _timed(entry + ["--no-cache"] + argv, _env(tmp / "unused"))
             if _cache_stats(tmp / "unused")["entries"]:
                 raise RuntimeError("--no-cache wrote cache entries")
@@ -101,6 +151,7 @@ def measure() -> dict:
             "first_cpu_s": first["cpu_s"],
             "second_cpu_s": second["cpu_s"],
             "no_cache_cpu_s": control["cpu_s"],
+            "warm_profile": profile,
             "cache_entries": stats["entries"],
             "cache_bytes": stats["bytes"],
         }
@@ -139,8 +190,8 @@ def main() -> int:
         )
     imp = res["imports"]
     common.log(
-        f"import jaximpact {imp['jaximpact']['wall_s']:.2f} s (jax {imp['jax']['wall_s']:.2f} s); "
-        f"wrote {path}"
+        ", ".join(f"{k} {v['wall_s']:.2f} s ({v['cpu_s']:.2f} CPU)" for k, v in imp.items())
+        + f"; wrote {path}"
     )
     return 0
 

@@ -385,6 +385,22 @@ def targets(R: dict) -> list[dict]:
             if e is not None and e <= 10 * o["rtol"]
             else f"missed by {e / (10 * o['rtol']):.1f}x",
         )
+    cc = R.get("cli_cache")
+    if cc and "commands" in cc:
+        for name in ("fit", "paper"):
+            r = cc["commands"].get(name)
+            if not r:
+                continue
+            sp = r["first_s"] / r["second_s"]
+            spc = r["first_cpu_s"] / r["second_cpu_s"]
+            add(
+                f"second `jaximpact {name}` >= 3x faster than the first (wall)",
+                f"{r['first_s']:.1f} s, then {r['second_s']:.1f} s: {sp:.1f}x "
+                f"(CPU {r['first_cpu_s']:.1f} s, then {r['second_cpu_s']:.1f} s: {spc:.1f}x)",
+                ">= 3x",
+                sp >= 3,
+                f"{sp / 3:.2f}x the target" if sp >= 3 else f"missed by {3 / sp:.2f}x",
+            )
     gr = R.get("gradients")
     if gr:
         for kind in ("closed_form", "ode"):
@@ -1181,18 +1197,45 @@ def _sec_cli_cache(R):
     imp = cc.get("imports") or {}
     host = cc.get("host") or cc.get("machine") or {}
     load = cc.get("loadavg_start"), cc.get("loadavg_end")
-    if imp:
+
+    def t(k):
+        return f"{imp[k]['wall_s']:.2f} s ({imp[k]['cpu_s']:.2f} s CPU)"
+
+    if imp and "everything" in imp:
         lines += [
-            "Paid on every run, cached or not: `import jaximpact`, "
-            f"{imp['jaximpact']['wall_s']:.1f} s wall ({imp['jaximpact']['cpu_s']:.1f} s CPU), of "
-            f"which `import jax` {imp['jax']['wall_s']:.1f} s ({imp['jax']['cpu_s']:.1f} s): the "
-            "floor of every second run. JAX's cache is keyed by the lowered program, so it saves "
-            "only XLA's compilation; `fit`'s evaluation and `paper`'s numbers are also kept as traced "
-            "programs (`jaximpact/_programs.py`), so their second runs do not trace them either. "
-            "What a second `fit` pays beyond the import is mostly its 1,275 evaluations of the "
-            "closed form (about 1 s).",
+            f"Imports, best of 3 fresh processes, wall (CPU): `import jax` {t('jax')}, the floor "
+            f"of every run; `import jaximpact` {t('jaximpact')} (its names are imported on first "
+            f"use); the modules a fit needs (`jaximpact._fit`: jax, numpy, equinox) "
+            f"{t('jaximpact._fit')}; every module (`from jaximpact import *`, what `import "
+            f"jaximpact` cost when it imported everything: diffrax, optimistix, optax...) "
+            f"{t('everything')}.",
+            "",
+            "JAX's own cache is keyed by the lowered program, so it saves only XLA's compilation. "
+            "`fit` and `paper` also keep their compiled programs in a store of their own "
+            "(`jaximpact/_programs.py`, XLA's serialized executables), so a second run neither "
+            "traces, lowers nor imports the modules that build them; and a fit is one program, "
+            "called once per rule (the coarse grid, the optax stage, the Levenberg-Marquardt polish "
+            "and the final evaluation in one `lax.while_loop`), where it was 1,275 calls of an "
+            "evaluation. That one program takes longer to compile than the evaluation did alone, "
+            "which the first run pays (its CPU time was 11.0 s with the per-iteration calls).",
             "",
         ]
+        prof = [
+            (name, r["warm_profile"]) for name, r in cc["commands"].items() if r.get("warm_profile")
+        ]
+        if prof:
+            lines += [
+                "A second run split in two (one more run with the filled cache): "
+                + "; ".join(
+                    f"`{name}`: `import jax` {p['import_jax_s']:.2f} s "
+                    f"({p['import_jax_cpu_s']:.2f} s CPU), then the command "
+                    f"{p['command_s']:.2f} s ({p['command_cpu_s']:.2f} s CPU), importing "
+                    + (", ".join(p["imported"]) if p["imported"] else "none")
+                    for name, p in prof
+                )
+                + " (of diffrax, optax, optimistix, lineax, equinox, scipy and matplotlib).",
+                "",
+            ]
     if host or all(load):
         busy = all(load) and max(load[0][0], load[1][0]) > (host.get("cores_available") or 2)
         lines += [
@@ -1389,6 +1432,30 @@ def _why(R, T) -> str:
                         else _grad_profile_txt(g)
                     )
                 ]
+    cc = R.get("cli_cache")
+    slow = [t for t in missed if t["target"].startswith("second `jaximpact")]
+    if cc and slow:
+        imp = cc.get("imports") or {}
+        for t in slow:
+            name = t["target"].split("`")[1].split()[-1]
+            r = cc["commands"][name]
+            p = r.get("warm_profile") or {}
+            txt = f"- **A second `jaximpact {name}`** takes {r['second_s']:.1f} s ({r['second_cpu_s']:.1f} s CPU)"
+            if p:
+                txt += (
+                    f": `import jax` {p['import_jax_s']:.2f} s ({p['import_jax_cpu_s']:.2f} s CPU) of it "
+                    f"in the profiled run, the command {p['command_s']:.2f} s ({p['command_cpu_s']:.2f} s CPU), "
+                    f"importing {', '.join(p['imported']) or 'none'} of the heavy dependencies"
+                )
+            if "jax" in imp:
+                txt += (
+                    f". `import jax` alone takes {imp['jax']['wall_s']:.2f} s ({imp['jax']['cpu_s']:.2f} s CPU) in a "
+                    "fresh process: no second run can be faster than that, so the first run would have to take "
+                    f"{3 * imp['jax']['wall_s']:.1f} s or more for 3x even with nothing but the import left"
+                )
+            if all(cc.get(k) for k in ("loadavg_start", "loadavg_end")):
+                txt += f"; load average {cc['loadavg_start'][0]:.1f} / {cc['loadavg_end'][0]:.1f} at start / end"
+            lines.append(txt + ".")
     lines.append("")
     return "\n".join(lines)
 
