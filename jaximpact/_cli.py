@@ -296,6 +296,8 @@ def paper_results() -> dict:
     angles, zetas, k_paper, e_paper = (np.array(x) for x in zip(*_PAPER_SPHERES))
     kappas = np.array([_paper_kappa(a, z, mu) for a, z in zip(angles, zetas)])
     rod_values, eta, check = StoredProgram(_paper_numbers, "paper")(C, v, angles, zetas, kappas)
+    # numpy from here: indexing a JAX array is an eager op, traced and compiled (or looked up).
+    eta, check = np.asarray(eta), np.asarray(check)
     rod = {
         "C": [[float(c) for c in row] for row in C],
         "Z0": float(v[1] - 1.0 * abs(v[0])),

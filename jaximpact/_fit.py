@@ -201,10 +201,10 @@ class _Model:
         weight = np.ones(n) if weight is None else np.asarray(weight, float)
         value = np.zeros(n) if value is None else np.asarray(value, float)
 
-        def pad(x, fill, dtype):
+        def pad(x, fill, dtype):  # numpy: a JAX array would be a program of its own (a dispatch)
             out = np.full(size, fill, dtype=dtype)
             out[:n] = x
-            return jnp.asarray(out)
+            return out
 
         return (
             pad(angle, 45.0, self.dtype),
