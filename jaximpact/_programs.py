@@ -126,7 +126,7 @@ class StoredProgram:
             try:
                 payload, in_tree, out_tree = pickle.loads(path.read_bytes())
                 return serialize_executable.deserialize_and_load(payload, in_tree, out_tree)
-            except FileNotFoundError:
+            except Exception:  # missing, damaged or unloadable: compiled again, and replaced
                 compiled = self.jitted.lower(*args, **static).compile()
         except Exception:  # the store is an optimisation: any failure means tracing as usual
             return functools.partial(self.jitted, **static)

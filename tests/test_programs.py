@@ -63,6 +63,10 @@ def test_a_damaged_file_falls_back_to_tracing(store):
     out = StoredProgram(_counting(traces), "damaged", static_argnames=("scale",))(x, x, scale=1.0)
     np.testing.assert_array_equal(out["prod"], x * x)
     assert len(traces) == 2
+    # ... and the file is replaced: the next run loads it again.
+    out = StoredProgram(_counting(traces), "damaged", static_argnames=("scale",))(x, x, scale=1.0)
+    np.testing.assert_array_equal(out["sum"], 2 * x)
+    assert len(traces) == 2
 
 
 def test_a_program_xla_cannot_serialize_runs_compiled_once_and_is_not_stored(store, monkeypatch):
