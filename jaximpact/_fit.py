@@ -372,9 +372,6 @@ def _fit_rows(
         r, J, pred = _evaluate_rows(
             point, angle, speed, qidx, weight, value, body, kind, particle=particle
         )
-        # The model is elementwise over the rows: without a barrier XLA fuses a copy of it into
-        # each of the many consumers below (compiling it several times over).
-        r, J, pred = jax.lax.optimization_barrier((r, J, pred))
         loss = jnp.sum(r * r, axis=-1)
         finite = jnp.isfinite(loss)
         out = dict(c)
