@@ -120,6 +120,7 @@ def _chebyshev(n: int):
 
 _CHEB: dict = {}
 _ROOT_ITERS = 6
+_LOG2 = float(np.log(2.0))  # a Python float: weakly typed, so float32 stays float32
 
 
 def _cheb(n: int, dtype):
@@ -198,7 +199,7 @@ def _ray_offset(phi0, sigma, dirn, A, b, mu, grid: int):
     return t - safe_div(v, jax.lax.stop_gradient(dv), dv != 0, 0.0)
 
 
-def _deflated(phi_a, phi_b, A, b, mu):
+def _deflated(trig, A, b, mu):
     """`h` on the arc as `H(phi) sin((phi - phi_b) / 2) sin((phi - phi_a) / 2)`: the coefficients of
     `H = H0 + H1 cos phi + H2 sin phi`, and the other two zeros of `z^2 h(z)` (complex).
 
@@ -209,63 +210,92 @@ def _deflated(phi_a, phi_b, A, b, mu):
     `H = Re(-4 e^{i psi} Q(z) / z)`."""
     a1r, a1i = 0.5 * b[1], 0.5 * b[0]
     a2r, a2i = -0.5 * mu * A[0, 1], 0.25 * mu * (A[1, 1] - A[0, 0])
-    Sr = jnp.cos(phi_a) + jnp.cos(phi_b)
-    Si = jnp.sin(phi_a) + jnp.sin(phi_b)
+    ca, sa, cb, sb, cpsi, spsi = trig  # cos, sin of phi_a, phi_b, psi = (phi_a + phi_b) / 2
+    Sr = ca + cb
+    Si = sa + sb
     q1r = a1r + a2r * Sr - a2i * Si
     q1i = a1i + a2r * Si + a2i * Sr
-    psi = 0.5 * (phi_a + phi_b)
-    wr, wi = -4.0 * jnp.cos(psi), -4.0 * jnp.sin(psi)
+    wr, wi = -4.0 * cpsi, -4.0 * spsi
     H0 = wr * q1r - wi * q1i
     H1 = 2.0 * (wr * a2r - wi * a2i)
     H2 = -2.0 * (wr * a2i + wi * a2r)
-    # the other two zeros, for the hard-row flag only
-    a2 = jax.lax.stop_gradient(a2r + 1j * a2i)
-    q1 = jax.lax.stop_gradient(q1r + 1j * q1i)
-    zab = jax.lax.stop_gradient(jnp.exp(1j * (phi_a + phi_b)))
-    q0 = jnp.conj(a2) / zab
-    disc = jnp.sqrt(q1 * q1 - 4.0 * a2 * q0)
-    big = jnp.where(jnp.abs(-q1 + disc) >= jnp.abs(-q1 - disc), -q1 + disc, -q1 - disc)
-    a2_ok = jnp.abs(a2) > 0
-    z3 = jnp.where(a2_ok, big / jnp.where(a2_ok, 2.0 * a2, 1.0), jnp.inf)
-    z4 = jnp.where(jnp.abs(big) > 0, 2.0 * q0 / jnp.where(jnp.abs(big) > 0, big, 1.0), 0.0)
+    # the other two zeros, for the hard-row flag and the panel placement only: in real arithmetic
+    # (complex operations expand into large kernels that the compiler duplicates), as polar pairs
+    a2r, a2i, q1r, q1i, cx, sx = jax.lax.stop_gradient(
+        (a2r, a2i, q1r, q1i, ca * cb - sa * sb, sa * cb + ca * sb)  # cos, sin of phi_a + phi_b
+    )
+    chi = jnp.arctan2(sx, cx)
+    q0r, q0i = a2r * cx - a2i * sx, -(a2i * cx + a2r * sx)  # conj(a2) e^{-i chi}
+    # disc^2 = q1^2 - 4 a2 q0, and its principal square root
+    dr = q1r * q1r - q1i * q1i - 4.0 * (a2r * q0r - a2i * q0i)
+    di = 2.0 * q1r * q1i - 4.0 * (a2r * q0i + a2i * q0r)
+    dm = jnp.hypot(dr, di)
+    sr = jnp.sqrt(jnp.maximum(0.5 * (dm + dr), 0.0))
+    si = jnp.where(di < 0, -1.0, 1.0) * jnp.sqrt(jnp.maximum(0.5 * (dm - dr), 0.0))
+    # big = -q1 +- sqrt(disc), the one of larger modulus (no cancellation)
+    pr, pi_ = -q1r + sr, -q1i + si
+    mr, mi = -q1r - sr, -q1i - si
+    plus = pr * pr + pi_ * pi_ >= mr * mr + mi * mi
+    br, bi = jnp.where(plus, pr, mr), jnp.where(plus, pi_, mi)
+    bm, a2m = jnp.hypot(br, bi), jnp.hypot(a2r, a2i)
+    big_ok, a2_ok = bm > 0, a2m > 0
+    log_bm = jnp.log(jnp.where(big_ok, bm, 1.0))
+    log_a2m = jnp.log(jnp.where(a2_ok, a2m, 1.0))
+    arg_b, arg_a2 = jnp.arctan2(bi, br), jnp.arctan2(a2i, a2r)
+    # z3 = big / (2 a2), z4 = 2 q0 / big (|q0| = |a2|, arg q0 = -arg a2 - chi)
+    z3 = (arg_b - arg_a2, log_bm - log_a2m - _LOG2, big_ok & a2_ok)
+    z4 = (-arg_a2 - chi - arg_b, _LOG2 + log_a2m - log_bm, big_ok & a2_ok)
     return (H0, H1, H2), (z3, z4)
 
 
 def _arc_distance(z, phi0, sigma, a_off, b_off):
-    """The distance, in the complex `phi` plane, of the zero `z = e^{i phi_j}` from the arc
-    `phi0 + sigma [-b_off, a_off]`."""
-    finite = jnp.isfinite(z) & (jnp.abs(z) > 0)
-    zs = jnp.where(finite, z, 1.0)
-    im = jnp.abs(jnp.log(jnp.abs(zs)))
+    """The distance, in the complex `phi` plane, of the zero `z = e^{i phi_j}`, given as
+    `(arg z, ln |z|, z finite and nonzero)`, from the arc `phi0 + sigma [-b_off, a_off]`."""
+    ang, lr, finite = z
+    im = jnp.abs(lr)
     centre = 0.5 * (a_off - b_off)
     half = 0.5 * (a_off + b_off)
-    o = sigma * (jnp.angle(zs) - phi0) - centre
+    o = sigma * (ang - phi0) - centre
     o = jnp.mod(o + np.pi, 2.0 * np.pi) - np.pi
     re = jnp.maximum(jnp.abs(o) - half, 0.0)
     return jnp.where(finite, jnp.sqrt(re * re + im * im), jnp.inf)
 
 
-def _u_singularity(z3, z4, phi0, sigma, a_off, b_off):
+def _u_singularity(z3, z4, d3, d4, phi0, sigma, a_off, b_off):
     """Where the integrands' nearest singularity off the real `u` axis lies: `(x_c, eps_u, ok)`.
 
     The integrands are analytic in `u` except at the images of the zeros of `H` (the zeros of `h`
-    other than the two rays) and at the logistic's poles `u = +-i pi`; near the arc, a complex pair
-    `phi_3` lies at `u_c = logit(sigma (phi_3 - phi_b) / Delta)`."""
-    dtype = a_off.dtype
-    d3 = _arc_distance(z3, phi0, sigma, a_off, b_off)
-    d4 = _arc_distance(z4, phi0, sigma, a_off, b_off)
-    zc = jnp.where(d3 <= d4, z3, z4)
-    ok = jnp.isfinite(zc) & (jnp.abs(zc) > 0)
-    zc = jnp.where(ok, zc, 1j)
+    other than the two rays, `z3`, `z4` as `_arc_distance` takes them, at distances `d3`, `d4`) and
+    at the logistic's poles `u = +-i pi`; near the arc, a complex pair `phi_3` lies at
+    `u_c = logit(sigma (phi_3 - phi_b) / Delta)`."""
+    near3 = d3 <= d4
+    ang, lr, ok = (jnp.where(near3, x3, x4) for x3, x4 in zip(z3, z4))
+    ang = jnp.where(ok, ang, 0.5 * np.pi)
+    lr = jnp.where(ok, lr, 0.0)
     centre = 0.5 * (a_off - b_off)
-    o = sigma * (jnp.angle(zc) - phi0) - centre
+    o = sigma * (ang - phi0) - centre
     o = jnp.mod(o + np.pi, 2.0 * np.pi) - np.pi
     delta = a_off + b_off
-    s_c = (o + centre + b_off + 1j * jnp.abs(jnp.log(jnp.abs(zc)))) / delta
-    u_c = jnp.log(s_c) - jnp.log(1.0 - s_c)
-    eps_u = jnp.maximum(jnp.abs(jnp.imag(u_c)).astype(dtype), 1e-3)
-    x_c = jnp.real(u_c).astype(dtype)
+    # s_c = (o + centre + b_off + i |ln|z||) / Delta; u_c = log(s_c) - log(1 - s_c)
+    s_re = (o + centre + b_off) / delta
+    s_im = jnp.abs(lr) / delta
+    x_c = 0.5 * (jnp.log(s_re * s_re + s_im * s_im) - jnp.log((1.0 - s_re) ** 2 + s_im * s_im))
+    u_im = jnp.arctan2(s_im, s_re) - jnp.arctan2(-s_im, 1.0 - s_re)
+    eps_u = jnp.maximum(jnp.abs(u_im), 1e-3)
     return x_c, eps_u, ok & (eps_u < 2.0)
+
+
+def _materialise(*xs):
+    """The scalars `xs`, unchanged, computed once into a buffer of their own.
+
+    XLA on the CPU fuses a row's scalar work (the cosines of the rays, `H`) into every kernel over
+    the row's nodes that reads it, and so computes it again at each node, in each such kernel
+    (measured: 12 extra sines and cosines per node); an optimization barrier is dropped on the CPU.
+    A product with the identity matrix is not fused, so its result is a buffer that the node
+    kernels read (exact: each entry is `x * 1` plus zeros)."""
+    v = jnp.stack(xs)
+    v = v @ jnp.eye(len(xs), dtype=v.dtype)
+    return tuple(v[i] for i in range(len(xs)))
 
 
 def _log1p_ratio(y):
@@ -374,10 +404,15 @@ def angle_path(
     a_off, b_off = jax.vmap(lambda d: _ray_offset(phi0, sigma, d, A, b, mu, opts.grid))(
         jnp.stack([sigma, -sigma])
     )
+    a_off, b_off = _materialise(a_off, b_off)
     phi_a = phi0 + sigma * a_off
     phi_b = phi0 - sigma * b_off
     delta = a_off + b_off
-    (H0, H1, H2), (z3, z4) = _deflated(phi_a, phi_b, A, b, mu)
+    # the trigonometric functions of the rays, once for every use below
+    psi = 0.5 * (phi_a + phi_b)
+    trig = (jnp.cos(phi_a), jnp.sin(phi_a), jnp.cos(phi_b), jnp.sin(phi_b), jnp.cos(psi))
+    trig = _materialise(*trig, jnp.sin(psi), jnp.sin(0.5 * delta), jnp.cos(0.5 * delta))
+    (H0, H1, H2), (z3, z4) = _deflated(trig[:6], A, b, mu)
 
     # the arc in the logistic variable u: phi - phi_b = sigma Delta expit(u), phi_a - phi =
     # sigma Delta expit(-u); it stops at the capture angle (or is empty when phi0 is already there)
@@ -387,10 +422,10 @@ def angle_path(
     u_end = jnp.log(jnp.maximum(delta - cap, cap)) - jnp.log(cap)
     u1 = jnp.maximum(u0, u_end)
 
-    # row constants of the node evaluation
-    sh, ch = jnp.sin(0.5 * delta), jnp.cos(0.5 * delta)
-    ca_, sa_ = jnp.cos(phi_a), jnp.sin(phi_a)
-    cb_, sb_ = jnp.cos(phi_b), jnp.sin(phi_b)
+    # row constants of the node evaluation, materialised (`_materialise`)
+    ca_, sa_, cb_, sb_, sh, ch, H0, H1, H2, delta, sigma = _materialise(
+        *trig[:4], *trig[6:], H0, H1, H2, delta, sigma
+    )
 
     def nodes_on(edges, tn):
         """`(hw, U, 1 - s, cos phi, sin phi, g, m)` at the nodes, `m = dphi/du / h`.
@@ -426,23 +461,28 @@ def angle_path(
         return hw, U, sc, cphi, sphi, g, m
 
     def cumint_on(hw, f, S):
-        """Cumulative integrals from the first edge at every node, panel by panel."""
+        """Cumulative integrals from the first edge at every node, panel by panel, of the integrands
+        stacked on the leading axis of `f` (`(k, panels, nodes)`): one matrix product for all of
+        them (contracting the last axis, so that no transpose is needed)."""
         F = hw[:, None] * (f @ S.T)
-        offs = jnp.concatenate([jnp.zeros((1,), dtype), jnp.cumsum(F[:, -1])[:-1]])
-        return F + offs[:, None]
+        offs = jnp.cumsum(F[..., -1], -1) - F[..., -1]
+        return F + offs[..., None]
 
     # Pass 1 (no gradient: it only places the panels): ln r on the whole arc, where the slip has
     # decayed below `r_stop` (the rest of the slip is then finished along the ray, with an error of
     # the order of r_stop), and the panel edges that equidistribute width, the change of ln r and the
     # nearness of the singularity u_c (the density `1 + |d ln r/du| / 2 + 2 / |u - u_c|`).
-    x_c, eps_u, sing = jax.lax.stop_gradient(_u_singularity(z3, z4, phi0, sigma, a_off, b_off))
+    d3, d4 = (jax.lax.stop_gradient(_arc_distance(z, phi0, sigma, a_off, b_off)) for z in (z3, z4))
+    x_c, eps_u, sing = jax.lax.stop_gradient(
+        _u_singularity(z3, z4, d3, d4, phi0, sigma, a_off, b_off)
+    )
     u0s, u1s = jax.lax.stop_gradient((u0, u1))
     P1, N1 = opts.place_panels, opts.place_nodes
     tn1, S1, _ = _cheb(N1, dtype)
     frac1 = jnp.arange(P1 + 1, dtype=dtype) / P1
     hw1, U1, _, _, _, g1, m1 = jax.lax.stop_gradient(nodes_on(u0s + (u1s - u0s) * frac1, tn1))
-    L1 = cumint_on(hw1, g1 * m1, S1)
-    tv = cumint_on(hw1, jnp.abs(g1 * m1), S1)
+    gm1 = g1 * m1
+    L1, tv = cumint_on(hw1, jnp.stack([gm1, jnp.abs(gm1)]), S1)
     r_stop = jnp.asarray(1e-13 if dtype == jnp.float64 else 1e-7, dtype)
     # the nodes in order, each panel's first (its predecessor's last) dropped
     keep = np.ones((P1, N1), bool)
@@ -459,7 +499,7 @@ def angle_path(
     psi_stop = psi[n_stop]
     span = jnp.where(idx <= n_stop, psi, psi_stop)
     tg = span[0] + (psi_stop - span[0]) * jnp.arange(P + 1, dtype=dtype) / P
-    j = jnp.clip(jnp.searchsorted(span, tg, side="left") - 1, 0, uf.shape[0] - 2)
+    j = jnp.clip(jnp.sum(span[None, :] < tg[:, None], axis=1) - 1, 0, uf.shape[0] - 2)
     wlin = safe_div(tg - span[j], span[j + 1] - span[j], span[j + 1] > span[j], 0.0)
     e_u = uf[j] + jnp.clip(wlin, 0.0, 1.0) * (uf[j + 1] - uf[j])
     e_u = e_u.at[0].set(u0s).at[-1].set(u_stop)
@@ -481,13 +521,12 @@ def angle_path(
     def cumint(f):
         return cumint_on(hw, f, S)
 
+    # three stages, each one matrix product: ln r; then the impulse (from r); then W (from V_n)
     L = cumint(g * m)
     lmax = 60.0 if dtype == jnp.float64 else 30.0
     r = r0 * jnp.exp(jnp.minimum(L, lmax))
     rm = r * m
-    p = cumint(rm)
-    It1 = cumint(-mu * cphi * rm)
-    It2 = cumint(-mu * sphi * rm)
+    It1, It2, p = cumint(jnp.stack([-mu * cphi * rm, -mu * sphi * rm, rm]))
     I = jnp.stack([It1, It2, p], axis=-1)  # (P, N, 3)
     V = vn + I @ Cn.T
     W = cumint(V[..., 2] * rm)
@@ -499,9 +538,7 @@ def angle_path(
     # hard rows: another zero of h near the arc (near-double ray, or the mu where rays trade
     # places), the quadrature inconsistent with itself (|V_tau| from I against r), a growth of the
     # slip the panels cannot resolve
-    near = jnp.minimum(
-        _arc_distance(z3, phi0, sigma, a_off, b_off), _arc_distance(z4, phi0, sigma, a_off, b_off)
-    )
+    near = jnp.minimum(d3, d4)
     consistency = jnp.max(jnp.abs(safe_norm_rows(V[..., :2]) - r))
     hard = (
         (near < opts.flag_distance)
@@ -522,10 +559,10 @@ def angle_path(
     Ic, Wc = yc[:3], yc[3]
     rc = r[-1, -1]
     dc = -sigma * delta * sc[-1, -1]  # phi - phi_a at capture
-    ca, sa = jnp.cos(phi_a), jnp.sin(phi_a)
+    ca, sa = ca_, sa_
     th = jnp.stack([ca, sa])
     tp = jnp.stack([-sa, ca])
-    g_a, _, _ = _ghk(phi_a, A, b, mu)
+    g_a, _, _ = _ghk_cs(ca, sa, A, b, mu)
     kappa = mu * jnp.dot(tp, A @ tp)  # = -(h' + g) at the ray
     dg_a = -mu * jnp.dot(tp, A @ th)  # dg/dphi at the ray
     one = jnp.ones((1,), dtype)

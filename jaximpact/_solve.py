@@ -87,6 +87,36 @@ def ode_options(
     )
 
 
+def _differentiation_modes(*xs) -> tuple[bool, bool]:
+    """Whether any of `xs` is being differentiated in forward mode (`jax.jvp`, `jax.jacfwd`: a JVP
+    tracer) and whether in reverse mode (`jax.grad`, `jax.vjp`, `jax.jacrev`: a linearize tracer),
+    read from the chain of tracers that wrap each leaf. A transformation applied outside a `jax.jit`
+    that encloses the call is not visible here (inside the jit the leaves are plain jaxpr tracers)."""
+    forward = reverse = False
+    for leaf in jax.tree_util.tree_leaves(xs):
+        x = leaf
+        while isinstance(x, jax.core.Tracer):  # pyright: ignore[reportAttributeAccessIssue]
+            name = type(x).__name__
+            forward |= name == "JVPTracer"
+            reverse |= name == "LinearizeTracer"
+            inner = getattr(x, "primal", None)
+            if inner is None:
+                inner = getattr(x, "val", None)
+            x = inner
+    return forward, reverse
+
+
+def default_adjoint(*xs) -> dfx.AbstractAdjoint:
+    """The diffrax adjoint of the integrated slip phase when `solve` is not given one: reverse mode
+    (`RecursiveCheckpointAdjoint`, a `custom_vjp` that forward mode cannot go through) unless the
+    inputs `xs` are differentiated in forward mode only (`jax.jvp`, `jax.jacfwd` around the call):
+    then `ForwardMode`, so that both modes work with the defaults."""
+    forward, reverse = _differentiation_modes(*xs)
+    if forward and not reverse:
+        return dfx.ForwardMode()
+    return dfx.RecursiveCheckpointAdjoint()
+
+
 def _float_dtype(*xs):
     dt = jnp.result_type(*[jnp.asarray(x) for x in xs])
     if not jnp.issubdtype(dt, jnp.floating):
@@ -266,8 +296,13 @@ def solve(
         checking the closed forms and timing them against the integrator), or `"angle"` (as `"auto"`,
         but a turning 3-D slip phase is solved loop-free by quadratures in the slip angle,
         `_slip_angle`; the rows it flags as hard are integrated as with `"auto"`).
-    - `adjoint`: the diffrax adjoint (default `RecursiveCheckpointAdjoint`, reverse mode); pass
-        `diffrax.ForwardMode()` to use `jax.jvp`/`jax.jacfwd` through an integrated path.
+    - `adjoint`: the diffrax adjoint of the integrated slip phase. Default (`None`): `ForwardMode`
+        when the call's inputs are differentiated in forward mode only (`jax.jvp`, `jax.jacfwd`
+        around `solve`), else `RecursiveCheckpointAdjoint` (reverse mode: `jax.grad`, `jax.jacrev`),
+        so that both modes work with the defaults. A forward-mode transformation applied outside a
+        `jax.jit` that encloses `solve` cannot be seen from inside: JAX then reports "can't apply
+        forward-mode autodiff (jvp) to a custom_vjp function"; pass `diffrax.ForwardMode()` there
+        (or put the `jax.jvp` inside the `jax.jit`).
     - `throw`: raise on bad input, solver failure or overflow (when the inputs are concrete, as a
         Python error whose text is the message: `ValueError` for bad input and overflow,
         `RuntimeError` for a failed integration; through `equinox.error_if` under `jit`); with
@@ -332,6 +367,8 @@ def solve(
         )
     if path not in ("auto", "closed_form", "ode", "angle"):
         raise ValueError(f"path must be 'auto', 'closed_form', 'ode' or 'angle'; got {path!r}")
+    if adjoint is None:
+        adjoint = default_adjoint(C, v, muv, k, rtol, atol)
     opts = ode_options(
         dtype,
         rtol=rtol,

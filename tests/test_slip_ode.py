@@ -222,3 +222,47 @@ def test_ode_equals_closed_form_when_direction_cannot_turn():
             b = ji.solve(C, v, mu=0.3, rule=rule, path="ode")
             assert not bool(a.used_ode) and bool(b.used_ode)
             np.testing.assert_allclose(b.impulse, a.impulse, rtol=1e-9, atol=1e-10)
+
+
+# A program of its own (the forward-mode diffrax solve, compiled eagerly twice): the slow suite's.
+@pytest.mark.slow
+def test_forward_and_reverse_mode_through_solve_with_the_defaults():
+    # Issue 11 item 4: `jax.jvp` / `jax.jacfwd` around `solve` pick diffrax.ForwardMode themselves
+    # (`_solve.default_adjoint`); `jax.grad` keeps the reverse-mode adjoint; both give the same
+    # derivative of an integrated path (the turn by more than 90 degrees, then stick).
+    C, v, mu = (jnp.asarray(x) for x in TURN_90)
+
+    def f(mu):
+        sol = ji.solve(C, v, mu=mu, rule=ji.Newton(0.5))
+        return sol.impulse
+
+    assert bool(ji.solve(C, v, mu=mu, rule=ji.Newton(0.5)).used_ode)
+    _, tangent = jax.jvp(f, (mu,), (jnp.ones(()),))
+    jac_fwd = jax.jacfwd(f)(mu)
+    jac_rev = jax.jacrev(f)(mu)
+    assert np.all(np.isfinite(np.asarray(tangent)))
+    # the same derivative in both modes, to the integration's accuracy (rtol 1e-11)
+    np.testing.assert_allclose(np.asarray(tangent), np.asarray(jac_rev), rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(jac_fwd), np.asarray(jac_rev), rtol=1e-8, atol=1e-10)
+
+
+def test_default_adjoint_follows_the_differentiation_mode():
+    # no tracer, reverse mode, forward mode, and forward over reverse (the Hessian's jacfwd(jacrev))
+    import diffrax as dfx
+
+    from jaximpact._solve import default_adjoint
+
+    seen = []
+
+    def f(x):
+        seen.append(type(default_adjoint(x)))
+        return x * x
+
+    f(1.0)
+    jax.grad(f)(1.0)
+    jax.jvp(f, (1.0,), (1.0,))
+    jax.jacfwd(f)(1.0)
+    jax.jacfwd(jax.jacrev(f))(1.0)
+    jax.vmap(lambda x: jax.jvp(f, (x,), (x,)))(jnp.ones(2))
+    rc, fm = dfx.RecursiveCheckpointAdjoint, dfx.ForwardMode
+    assert seen == [rc, rc, fm, fm, rc, fm]
