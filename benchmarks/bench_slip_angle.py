@@ -35,6 +35,40 @@ from _common import (
 NAME = "slip_angle"
 
 
+def _compile(fn, *args):
+    """`compile_fn`, with the process's CPU time during the compilation (XLA compiles on one core:
+    on a loaded machine the wall time is inflated, the CPU time much less) and the load average."""
+    import os
+    import time
+
+    c0 = time.process_time()
+    compiled, wall = compile_fn(fn, *args)
+    return compiled, {
+        "compile_s": wall,
+        "compile_cpu_s": time.process_time() - c0,
+        "load_compile": os.getloadavg()[0],
+    }
+
+
+def _time(call, mode: Mode) -> dict:
+    """`time_call`, with the CPU time per call (every call made, warm-up included, counted) and the
+    load average at the end."""
+    import os
+    import time
+
+    calls = [0]
+
+    def counted():
+        calls[0] += 1
+        return call()
+
+    c0 = time.process_time()
+    t = time_call(counted, mode)
+    t["cpu_s"] = (time.process_time() - c0) / calls[0]
+    t["load"] = os.getloadavg()[0]
+    return t
+
+
 def _angle_fn():
     from jaximpact._restitution import RuleSpec
     from jaximpact._slip_angle import angle_path
@@ -99,21 +133,28 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
     for dtype in ("float64", "float32"):
         for n in sizes:
             args = tuple(jnp.asarray(x[:n], dtype) for x in host)
-            compiled, c = compile_fn(_angle_fn(), *args)
-            t = time_call(lambda: compiled(*args), mode)
+            compiled, c = _compile(_angle_fn(), *args)
+            t = _time(lambda: compiled(*args), mode)
             I, hard = t.pop("output")
             key = f"angle_{dtype}_{n}"
             res["series"][key] = {
                 "n": n,
-                "compile_s": c,
+                **c,
                 "median_s": t["median_s"],
                 "iqr_s": t["iqr_s"],
+                "cpu_s": t["cpu_s"],
+                "load": t["load"],
                 "impacts_per_s": n / t["median_s"],
+                "impacts_per_cpu_s": n / t["cpu_s"],
                 "hard_rows": int(np.asarray(hard).sum()),
             }
             log(
-                f"{key}: {n / t['median_s']:.0f} impacts/s, compile {c:.1f} s, hard {int(hard.sum())}"
+                f"{key}: {n / t['median_s']:.0f} impacts/s ({n / t['cpu_s']:.0f} per CPU s), "
+                f"compile {c['compile_s']:.1f} s (CPU {c['compile_cpu_s']:.1f} s), "
+                f"hard {int(hard.sum())}, load {t['load']:.1f}"
             )
+            if dtype == "float64" and n == max(sizes):
+                kept = (compiled, args)
             if dtype == "float64" and n == min(sizes):
                 res["angle_impulse_f64"] = np.asarray(I)
                 res["angle_hard_f64"] = np.asarray(hard)
@@ -127,17 +168,19 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
         ("solve_angle", _solve_fn("angle")),
         ("solve_ode_rtol1e-9", _solve_fn("auto", 1e-9)),
     ):
-        compiled, c = compile_fn(fn, *args)
-        t = time_call(lambda: compiled(*args), mode)
+        compiled, c = _compile(fn, *args)
+        t = _time(lambda: compiled(*args), mode)
         I, used = t.pop("output")
         res["series"][f"{key}_{n}"] = {
             "n": n,
-            "compile_s": c,
+            **c,
             "median_s": t["median_s"],
+            "cpu_s": t["cpu_s"],
+            "load": t["load"],
             "impacts_per_s": n / t["median_s"],
             "integrated_rows": int(np.asarray(used).sum()),
         }
-        log(f"{key}_{n}: {n / t['median_s']:.0f} impacts/s, compile {c:.1f} s")
+        log(f"{key}_{n}: {n / t['median_s']:.0f} impacts/s, compile {c['compile_s']:.1f} s")
 
     # gradients
     n = max(sizes)
@@ -153,29 +196,55 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
     }
     times = {}
     for key, fn in progs.items():
-        compiled, c = compile_fn(fn, theta, C, v)
-        t = time_call(lambda compiled=compiled: compiled(theta, C, v), mode)
+        compiled, c = _compile(fn, theta, C, v)
+        t = _time(lambda compiled=compiled: compiled(theta, C, v), mode)
         t.pop("output")
         times[key] = t["median_s"]
-        res["series"][f"grad_{key}_{n}"] = {"compile_s": c, "median_s": t["median_s"]}
-        log(f"grad {key}: {t['median_s'] * 1e3:.1f} ms, compile {c:.1f} s")
+        res["series"][f"grad_{key}_{n}"] = {
+            **c,
+            "median_s": t["median_s"],
+            "cpu_s": t["cpu_s"],
+            "load": t["load"],
+        }
+        log(
+            f"grad {key}: {t['median_s'] * 1e3:.1f} ms, compile {c['compile_s']:.1f} s "
+            f"(CPU {c['compile_cpu_s']:.1f} s)"
+        )
     res["gradient_ratios"] = {
         "reverse_over_forward": times["reverse"] / times["forward"],
         "forward_mode_over_forward": times["forward_mode"] / times["forward"],
     }
 
-    # the scipy solve_ivp loop (DOP853 at rtol 1e-9, bench_baselines) on the first rows, this process
+    # the scipy solve_ivp loop (DOP853 at rtol 1e-9, bench_baselines) on the first rows, in this
+    # process and bracketed by two timings of the angle core at N = 1e4 (float64), so that the load
+    # of the moment weighs on both sides of the ratio alike
+    import os
     import time
 
     from bench_baselines import scipy_newton_3d
 
+    compiled, args = kept
+    big = max(sizes)
+    before = _time(lambda: compiled(*args), mode)
     n_sc = pick(mode, 5, 100, 300)
+    c0 = time.process_time()
     t0 = time.perf_counter()
     for i in range(n_sc):
         scipy_newton_3d(host[0][i], host[1][i], host[2][i], host[3][i], 1e-9)
-    scipy_rate = n_sc / (time.perf_counter() - t0)
-    res["series"]["scipy_loop_dop853_rtol1e-9"] = {"n": n_sc, "impacts_per_s": scipy_rate}
-    log(f"scipy loop: {scipy_rate:.0f} impacts/s")
+    scipy_s = time.perf_counter() - t0
+    scipy_cpu = time.process_time() - c0
+    after = _time(lambda: compiled(*args), mode)
+    scipy_rate = n_sc / scipy_s
+    bracket = 2.0 * big / (before["median_s"] + after["median_s"])
+    res["series"]["scipy_loop_dop853_rtol1e-9"] = {
+        "n": n_sc,
+        "impacts_per_s": scipy_rate,
+        "impacts_per_cpu_s": n_sc / scipy_cpu,
+        "load": os.getloadavg()[0],
+        "angle_f64_bracket_impacts_per_s": bracket,
+        "angle_f64_bracket_impacts_per_cpu_s": 2.0 * big / (before["cpu_s"] + after["cpu_s"]),
+    }
+    log(f"scipy loop: {scipy_rate:.0f} impacts/s; angle core around it {bracket:.0f}/s")
 
     # accuracy against the independent reference
     ref = reference_rows(*host, n=n_ref, shared=shared)
@@ -197,11 +266,15 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
         "reference_s_per_impact": ref["s_per_impact"],
     }
     s = res["series"]
-    big = max(sizes)
     res["ratios"] = {
         "angle_f64_over_ode_at_n_small": s[f"angle_float64_{min(sizes)}"]["impacts_per_s"]
         / s[f"solve_ode_rtol1e-9_{min(sizes)}"]["impacts_per_s"],
-        "angle_f64_over_scipy_loop": s[f"angle_float64_{big}"]["impacts_per_s"] / scipy_rate,
+        # the bracketing timings of the angle core against the loop between them
+        "angle_f64_over_scipy_loop": bracket / scipy_rate,
+        "angle_f64_over_scipy_loop_cpu": s["scipy_loop_dop853_rtol1e-9"][
+            "angle_f64_bracket_impacts_per_cpu_s"
+        ]
+        / s["scipy_loop_dop853_rtol1e-9"]["impacts_per_cpu_s"],
         "solve_angle_over_scipy_loop": s[f"solve_angle_{min(sizes)}"]["impacts_per_s"] / scipy_rate,
         "f32_over_f64": s[f"angle_float32_{big}"]["impacts_per_s"]
         / s[f"angle_float64_{big}"]["impacts_per_s"],
