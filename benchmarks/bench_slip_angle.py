@@ -155,6 +155,14 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
             )
             if dtype == "float64" and n == max(sizes):
                 kept = (compiled, args)
+                ca = compiled.cost_analysis()
+                ca = ca[0] if isinstance(ca, list) else ca
+                if ca:
+                    res["series"][key]["cost_analysis_per_row"] = {
+                        k: float(ca[k]) / n
+                        for k in ("flops", "transcendentals", "bytes accessed")
+                        if k in ca
+                    }
             if dtype == "float64" and n == min(sizes):
                 res["angle_impulse_f64"] = np.asarray(I)
                 res["angle_hard_f64"] = np.asarray(hard)

@@ -410,7 +410,87 @@ def targets(R: dict) -> list[dict]:
                     rv <= 4,
                     "met" if rv <= 4 else f"missed by {rv / 4:.2f}x",
                 )
+    sa = R.get("slip_angle")
+    if sa and "series" in sa and "ratios" in sa:
+        _slip_angle_targets(sa, add)
     return T
+
+
+def _slip_angle_targets(sa: dict, add):
+    """Issue 11's targets, measured on the loop-free slip-angle path (`bench_slip_angle.py`)."""
+    s, r, g, a = sa["series"], sa["ratios"], sa["gradient_ratios"], sa["accuracy"]
+    big = max(x["n"] for k, x in s.items() if k.startswith("angle_float64_"))
+    sp = r["angle_f64_over_scipy_loop"]
+    cpu = r.get("angle_f64_over_scipy_loop_cpu")
+    add(
+        f"slip-angle path >= 100x the scipy loop per impact (N = {big:,}, scipy DOP853 rtol 1e-9)",
+        f"{sp:.0f}x" + (f" ({cpu:.0f}x in CPU time)" if cpu else ""),
+        ">= 100x",
+        sp >= 100,
+        "met" if sp >= 100 else f"missed by {100 / sp:.1f}x",
+    )
+    # the issue's "about 100 k impacts/s here": the ratio alone rewards a slow scipy loop (on a
+    # loaded machine the Python loop slows far more than the compiled batch)
+    x = s[f"angle_float64_{big}"]
+    rate, rate_cpu = x["impacts_per_s"], x.get("impacts_per_cpu_s")
+    add(
+        f"slip-angle path >= 100 k impacts/s at N = {big:,} (the issue's absolute figure)",
+        _rate(rate) + (f" ({_rate(rate_cpu)} per CPU second)" if rate_cpu else ""),
+        "100 k/s",
+        rate >= 1e5,
+        "met" if rate >= 1e5 else f"missed by {1e5 / rate:.0f}x",
+    )
+    e = a["max_rel_err_f64_unflagged"]
+    add(
+        "slip-angle path error within 10 x rtol (1e-9) of the reference",
+        _fmt(e),
+        "<= 1e-08",
+        e <= 1e-8,
+        "met" if e <= 1e-8 else f"missed by {e / 1e-8:.1f}x",
+    )
+    for key, label, goal in (
+        (f"angle_float64_{big}", "forward batch program", 10.0),
+        (f"grad_reverse_{big}", "its reverse-mode gradient", 30.0),
+    ):
+        x = s.get(key)
+        if x and "compile_s" in x:
+            c = x["compile_s"]
+            cc = x.get("compile_cpu_s")
+            add(
+                f"slip-angle compile: {label} <= {goal:g} s",
+                f"{c:.1f} s" + (f" ({cc:.1f} s CPU)" if cc is not None else ""),
+                f"<= {goal:g} s",
+                c <= goal,
+                "met" if c <= goal else f"missed by {c / goal:.1f}x",
+            )
+    cr = r["cost_per_impact_big_over_small"]
+    add(
+        "slip-angle cost per impact at N = 1e4 over N = 1e3",
+        f"{cr:.2f}",
+        "<= 1.5",
+        cr <= 1.5,
+        "met" if cr <= 1.5 else f"missed by {cr / 1.5:.2f}x",
+    )
+    for key, label, goal in (
+        ("reverse_over_forward", "reverse mode", 4.0),
+        ("forward_mode_over_forward", "forward mode, one parameter", 2.0),
+    ):
+        x = g[key]
+        add(
+            f"slip-angle gradient / forward, {label}",
+            f"{x:.2f}",
+            f"<= {goal:g}",
+            x <= goal,
+            "met" if x <= goal else f"missed by {x / goal:.2f}x",
+        )
+    f32 = r["f32_over_f64"]
+    add(
+        "slip-angle float32 over float64 rate",
+        f"{f32:.2f}",
+        ">= 1.5",
+        f32 >= 1.5,
+        "met" if f32 >= 1.5 else f"missed by {1.5 / f32:.2f}x",
+    )
 
 
 # --------------------------------------------------------------------------------------------------
@@ -1078,11 +1158,36 @@ def _sec_slip_angle(R):
         f"integrated, {r['solve_angle_over_scipy_loop']:.0f}x; cost per impact at N = 1e4 over "
         f"N = 1e3: {r['cost_per_impact_big_over_small']:.2f}; float32 over float64: "
         f"{r['f32_over_f64']:.2f}; reverse-mode gradient over forward {g['reverse_over_forward']:.2f}, "
-        f"forward mode {g['forward_mode_over_forward']:.2f}. Against issue 11's targets (100x the "
-        "scipy loop, compile within 10 s, cost ratio <= 1.5) this is not yet enough, so it is opt-in, "
-        "not the default.",
+        f"forward mode {g['forward_mode_over_forward']:.2f}. The targets table above holds issue 11's "
+        'targets on this path; the path is opt-in (`path="angle"`), not the default.',
         "",
     ]
+    cpu = [
+        (label, s[key])
+        for key, label in (
+            (
+                f"angle_float64_{max(x['n'] for k, x in s.items() if k.startswith('angle_float64_'))}",
+                "angle core, float64",
+            ),
+            ("scipy_loop_dop853_rtol1e-9", "scipy loop"),
+        )
+        if key in s and "impacts_per_cpu_s" in s[key]
+    ]
+    if len(cpu) == 2:
+        sc = s["scipy_loop_dop853_rtol1e-9"]
+        lines += [
+            "In CPU time (the process's, all threads; less inflated by the load than the wall time): "
+            f"the angle core {_rate(sc['angle_f64_bracket_impacts_per_cpu_s'])} per CPU second around "
+            f"the scipy loop's {_rate(sc['impacts_per_cpu_s'])} (load average {sc.get('load', 0):.1f}); "
+            "compile CPU time "
+            + ", ".join(
+                f"{k}: {x['compile_cpu_s']:.1f} s"
+                for k, x in s.items()
+                if isinstance(x, dict) and "compile_cpu_s" in x
+            )
+            + ".",
+            "",
+        ]
     return "\n".join(lines)
 
 
@@ -1248,12 +1353,44 @@ def _grad_profile_txt(g) -> str:
     )
 
 
+def _why_slip_angle(R, missed) -> list[str]:
+    sa = R.get("slip_angle")
+    if not sa or "series" not in sa or not any("slip-angle" in t["target"] for t in missed):
+        return []
+    s = sa["series"]
+    big = max(x["n"] for k, x in s.items() if k.startswith("angle_float64_"))
+    x = s[f"angle_float64_{big}"]
+    txt = (
+        f"- **Slip-angle path.** At N = {big:,} the loop-free solve costs "
+        f"{x.get('cpu_s', x['median_s']) / big * 1e6:.0f} us of CPU per row"
+    )
+    ca = x.get("cost_analysis_per_row")
+    if ca:
+        txt += (
+            f" (XLA's cost analysis per row: {ca.get('flops', 0) / 1e3:.0f} k flops, "
+            f"{ca.get('transcendentals', 0):.0f} transcendental functions, "
+            f"{ca.get('bytes accessed', 0) / 1e3:.0f} kB accessed)"
+        )
+    txt += (
+        ": 200 quadrature nodes (10 Chebyshev panels of 20) and 72 placement nodes, each with an `exp`, "
+        "a `sin` and a `cos`, three cumulative spectral integrations (20 x 20 products per panel), "
+        "then three milestone root finds on the panel interpolants and on the corrected ray. "
+        "100 k impacts/s leaves 10 us per row. Fewer nodes lose the accuracy (8 panels of 16 "
+        "nodes: 5e-6 on some rows against 1e-13), so the floor is the node count times the cost "
+        "of a node. The program's size (its compile time) sits mostly in the milestones (root "
+        "finds with their implicit-function derivatives, the closed-form candidates of every rule "
+        "on the ray and after stick) and in the panel placement."
+    )
+    return [txt]
+
+
 def _why(R, T) -> str:
     """The explanations of missed targets, with the numbers that show them."""
     missed = [t for t in T if not t["met"]]
     if not missed:
         return ""
     lines = ["## Why targets are missed (and the profile that shows it)", ""]
+    lines += _why_slip_angle(R, missed)
     tp = R.get("throughput")
     if tp and "series" in tp and any("closed form" in t["target"] for t in missed):
         s = _find(tp["series"], "planar", "float64")

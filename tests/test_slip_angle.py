@@ -383,3 +383,43 @@ def test_hard_cases_through_path_angle(name, dtype):
         in_axes=(None, 0, 0),
     )(mu, kinds, ks)
     assert all(np.all(np.isfinite(np.asarray(x))) for x in g)
+
+
+def test_the_other_zeros_of_h_are_the_quartics_other_roots():
+    # `_deflated` divides `z^2 h(z)` by its two rays' roots in real arithmetic: the other two roots,
+    # as (arg z, ln |z|), against numpy's roots of the quartic (module docstring of _deflated)
+    from jaximpact._slip_angle import _deflated
+
+    rng = np.random.default_rng(7)
+    checked = 0
+    for _ in range(40):
+        C = random_spd(rng)
+        A, b, mu = C[:2, :2], C[:2, 2], float(rng.uniform(0.1, 1.5))
+        a1 = 0.5 * (b[1] + 1j * b[0])
+        a2 = -mu * (0.5 * A[0, 1] - 0.25j * (A[1, 1] - A[0, 0]))
+        roots = np.roots([a2, a1, 0.0, np.conj(a1), np.conj(a2)])
+        on_circle = np.abs(np.abs(roots) - 1.0) < 1e-9
+        if on_circle.sum() < 2:
+            continue
+        ring = roots[on_circle]
+        za, zb = ring[0], ring[1]
+        others = np.delete(roots, np.flatnonzero(on_circle)[:2])
+        pa, pb = np.angle(za), np.angle(zb)
+        trig = tuple(
+            jnp.asarray(x)
+            for x in (
+                np.cos(pa),
+                np.sin(pa),
+                np.cos(pb),
+                np.sin(pb),
+                np.cos(0.5 * (pa + pb)),
+                np.sin(0.5 * (pa + pb)),
+            )
+        )
+        _, zs = _deflated(trig, jnp.asarray(A), jnp.asarray(b), jnp.asarray(mu))
+        got = np.array([np.exp(float(lr) + 1j * float(ang)) for ang, lr, ok in zs])
+        assert all(bool(ok) for _, _, ok in zs)
+        for z in others:
+            assert np.min(np.abs(got - z)) <= 1e-8 * max(1.0, abs(z)), (got, others)
+        checked += 1
+    assert checked >= 20
