@@ -373,7 +373,12 @@ def test_hard_cases_through_path_angle(name, dtype):
 
     a = jax.vmap(lambda m, kd, k: f(m, kd, k, "angle"), in_axes=(None, 0, 0))(mu, kinds, ks)
     b = jax.vmap(lambda m, kd, k: f(m, kd, k, "auto"), in_axes=(None, 0, 0))(mu, kinds, ks)
-    assert np.all(np.asarray(a.ok))
+    # every row solved as on the default path: successful, or (Ivanov's eta < 0 on these contacts)
+    # the rule's end in compression, `still_approaching`, which is an outcome, not a failure
+    approaching = int(ji.Status.still_approaching._value)  # pyright: ignore
+    codes = np.asarray(a.status_code)
+    np.testing.assert_array_equal(codes, np.asarray(b.status_code))
+    assert np.all(np.asarray(a.ok) | (codes == approaching)), codes
     scale = np.linalg.norm(np.asarray(b.impulse, float), axis=1)
     tol = TOL if dtype == jnp.float64 else 1e-4
     d = np.abs(np.asarray(a.impulse, float) - np.asarray(b.impulse, float)).max(axis=1) / scale
