@@ -25,26 +25,81 @@ import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
 from ._custom_types import Mat, Scalar, TanMat, TanVec, Vec
-from ._restitution import RuleSpec
+from ._restitution import RuleSpec, _is_concrete
 
 # --------------------------------------------------------------------------------------------------
 # Gradient-safe primitives: the untaken branch of a `where` never sees 0 under a sqrt or a division,
 # so reverse mode does not produce 0 * inf = NaN (jax-ml/jax#1052 and friends).
 
 
+# --------------------------------------------------------------------------------------------------
+# Small-vector algebra written out in components. Under `jax.vmap` a `C @ d`, `jnp.dot` or `jnp.sum`
+# over the 2 or 3 components of a row becomes a batched `dot` or a reduction, which XLA does not fuse
+# with the elementwise work around it: each writes an N-row intermediate to memory. Sums of products
+# of the components are elementwise and fuse (issue 12).
+
+
+def vdot(a: Float[Array, " k"], b: Float[Array, " k"]) -> Scalar:
+    """`a . b` as a sum of component products."""
+    out = a[0] * b[0]
+    for i in range(1, a.shape[0]):
+        out = out + a[i] * b[i]
+    return out
+
+
+def matvec(C: Float[Array, "k k"], x: Float[Array, " k"]) -> Float[Array, " k"]:
+    """`C x` row by row as component sums."""
+    return jnp.stack([vdot(C[i], x) for i in range(C.shape[0])])
+
+
 def safe_norm(x: Float[Array, " k"]) -> Scalar:
-    n2 = jnp.sum(x * x)
+    if x.shape[0] == 1:
+        return jnp.abs(x[0])
+    n2 = vdot(x, x)
     pos = n2 > 0
     return jnp.where(pos, jnp.sqrt(jnp.where(pos, n2, 1.0)), 0.0)
 
 
+# Derivative rules for the quotient and the square root whose tangents do not reuse the primal
+# result. XLA's CPU backend does not fuse a division or square root into more than one consumer: a
+# result used by both the value and its derivative is written to memory between loops, and every
+# loop then recomputes the cheap work it needs. `num / den` has the tangent
+# `dnum (1 / den) - dden num / den^2`: two new quotients, each used once (and their transposes in
+# reverse mode are products), so the gradient program fuses like the forward one (issue 12).
+
+
+@jax.custom_jvp
+def div(num: Scalar, den: Scalar) -> Scalar:
+    """`num / den`, differentiated without reusing the quotient (above)."""
+    return num / den
+
+
+@div.defjvp
+def _div_jvp(primals, tangents):
+    num, den = primals
+    dnum, dden = tangents
+    return num / den, dnum * (1.0 / den) - dden * (num / (den * den))
+
+
+@jax.custom_jvp
+def sqrt(x: Scalar) -> Scalar:
+    """`sqrt(x)` for `x > 0`, differentiated as `dx rsqrt(x) / 2` (no reuse of the root, above)."""
+    return jnp.sqrt(x)
+
+
+@sqrt.defjvp
+def _sqrt_jvp(primals, tangents):
+    (x,), (dx,) = primals, tangents
+    return jnp.sqrt(x), dx * (0.5 * jax.lax.rsqrt(x))
+
+
 def safe_sqrt(x: Scalar) -> Scalar:
     pos = x > 0
-    return jnp.where(pos, jnp.sqrt(jnp.where(pos, x, 1.0)), 0.0)
+    return jnp.where(pos, sqrt(jnp.where(pos, x, 1.0)), 0.0)
 
 
 def safe_div(num: Scalar, den: Scalar, ok: Bool[Array, ""], fill=0.0) -> Scalar:
-    return jnp.where(ok, num / jnp.where(ok, den, 1.0), fill)
+    return jnp.where(ok, div(num, jnp.where(ok, den, 1.0)), fill)
 
 
 def unit_normal(dim: int, dtype) -> Vec:
@@ -80,7 +135,7 @@ def blocks(C: Mat) -> Blocks:
     c = C[:-1, -1]
     cnn = C[-1, -1]
     kinv_c = solve_small(K, c)
-    schur = cnn - jnp.dot(c, kinv_c)
+    schur = cnn - vdot(c, kinv_c)
     return Blocks(K, c, cnn, kinv_c, schur)
 
 
@@ -122,7 +177,7 @@ def _resume_lambda_2d(K: TanMat, c: TanVec, mu: Scalar, iters: int = 40) -> Scal
         return g, slope
 
     Ks, cs, mus = jax.lax.stop_gradient((K, c, mu))
-    lam0 = jnp.maximum(jnp.sqrt(jnp.sum(cs * cs)) - mus * jnp.trace(Ks), 0.0)
+    lam0 = jnp.maximum(jnp.sqrt(vdot(cs, cs)) - mus * (Ks[0, 0] + Ks[1, 1]), 0.0)
 
     def body(_, lam):
         g, slope = g_and_slope(lam, Ks, cs, mus)
@@ -186,10 +241,14 @@ class Phase(NamedTuple):
     length: Scalar
 
 
-def make_phase(C: Mat, v: Vec, start: Point, d: Vec, length: Scalar) -> Phase:
-    V = v + C @ start.I
-    b = C @ d
-    return Phase(start, V, d, b, jnp.dot(V, d), jnp.dot(d, b), length)
+def make_phase(
+    C: Mat, v: Vec, start: Point, d: Vec, length: Scalar, at_start: bool = False
+) -> Phase:
+    """The phase along `d` from `start`; `at_start=True` states that `start` is the collision's start
+    (zero impulse: `V = v` without the product `C 0`, which floating point cannot drop)."""
+    V = v if at_start else v + matvec(C, start.I)
+    b = matvec(C, d)
+    return Phase(start, V, d, b, vdot(V, d), vdot(d, b), length)
 
 
 def at(ph: Phase, x: Scalar) -> Point:
@@ -211,7 +270,12 @@ class Found(NamedTuple):
 
 
 def _inside(x, ph: Phase) -> Bool[Array, ""]:
-    return (x >= 0) & (x <= ph.length)
+    """Whether the offset `x` lies on the phase. A milestone that coincides with the phase's end in
+    exact arithmetic (the collision ends exactly where slip stops) counts as on it up to a few ulps
+    of rounding, so that the choice of side, and with it which one-sided derivative the gradient
+    is, does not depend on how XLA happened to round (contract to FMAs) one compiled program or
+    another: forward and reverse mode take the same side."""
+    return (x >= 0) & (x <= ph.length * (1 + 16 * jnp.finfo(jnp.result_type(x)).eps))
 
 
 def find_increasing_root(f_a: Scalar, slope: Scalar, ph: Phase) -> Found:
@@ -298,15 +362,29 @@ def find_anchored_end(
 
 def find_end(ph: Phase, rule: RuleSpec, v: Vec, I1: Point, I0: Point) -> Found:
     """The end of the collision under `rule` on a phase, given the compression end `I1` and the energy
-    minimum `I0` (both already located). All four rules are evaluated and one selected by
-    `rule.kind`: a few flops, and one compiled path for every rule."""
+    minimum `I0` (both already located). A kind known when tracing (a Python int: `solve` with a
+    rule class) builds only its own rule's end; a kind given as data (a `RuleSpec` of arrays) evaluates
+    all four and selects one by `rule.kind`: a few flops, and one compiled path for every rule."""
     k = rule.k
-    newton = find_increasing_root(ph.V[-1] + k * v[-1], ph.b[-1], ph)
-    xp = jnp.maximum((1.0 + k) * I1.p - ph.start.p, 0.0)
-    poisson = Found(xp, xp <= ph.length)
-    stronge = find_anchored_end(ph, "W", I1, k)
-    ivanov = find_anchored_end(ph, "E", I0, k)
-    cands = (newton, poisson, stronge, ivanov)
+
+    def newton():
+        return find_increasing_root(ph.V[-1] + k * v[-1], ph.b[-1], ph)
+
+    def poisson():
+        xp = jnp.maximum((1.0 + k) * I1.p - ph.start.p, 0.0)
+        return Found(xp, _inside(xp, ph))
+
+    def stronge():
+        return find_anchored_end(ph, "W", I1, k)
+
+    def ivanov():
+        return find_anchored_end(ph, "E", I0, k)
+
+    rules = (newton, poisson, stronge, ivanov)
+    if _is_concrete(rule.kind) and jnp.ndim(rule.kind) == 0:
+        # A rule known when tracing (`Newton(e)`, ...): only its own end is built.
+        return rules[int(rule.kind)]()
+    cands = tuple(f() for f in rules)
     x = jnp.select([rule.kind == i for i in range(4)], [f.x for f in cands])
     ok = jnp.select([rule.kind == i for i in range(4)], [f.ok for f in cands])
     return Found(x, ok)
@@ -316,6 +394,13 @@ def first_of(ph1: Phase, f1: Found, ph2: Phase, f2: Found) -> Point:
     """The milestone from phase 1 if it lies there, else from phase 2."""
     p1 = at(ph1, f1.x)
     p2 = at(ph2, f2.x)
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(f1.ok, a, b), p1, p2)
+
+
+def _first_of_components(ph1: Phase, f1: Found, ph2: Phase, f2: Found) -> Point:
+    """`first_of` for phases whose vectors are tuples of components."""
+    p1 = _at_components(ph1, f1.x)
+    p2 = _at_components(ph2, f2.x)
     return jax.tree_util.tree_map(lambda a, b: jnp.where(f1.ok, a, b), p1, p2)
 
 
@@ -348,7 +433,10 @@ def initial_slip(v: Vec, mu: Scalar) -> tuple[Scalar, TanVec, Vec]:
     vt = v[:-1]
     speed = safe_norm(vt)
     slipping = speed > 0
-    theta = jnp.where(slipping, vt / jnp.where(slipping, speed, 1.0), 0.0)
+    if vt.shape[0] == 1:
+        theta = jnp.sign(vt)  # no division in 2-D
+    else:
+        theta = jnp.where(slipping, vt / jnp.where(slipping, speed, 1.0), 0.0)
     d = jnp.concatenate([-mu * theta, jnp.ones((1,), v.dtype)])
     return speed, theta, d
 
@@ -359,7 +447,7 @@ def turn_rate(C: Mat, v: Vec, mu: Scalar) -> Scalar:
     if C.shape[0] == 2:
         return jnp.zeros((), C.dtype)
     _, theta, d = initial_slip(v, mu)
-    bt = (C @ d)[:-1]
+    bt = matvec(C, d)[:-1]
     return jnp.abs(bt[0] * theta[1] - bt[1] * theta[0])
 
 
@@ -371,8 +459,8 @@ def closed_form_phases(C: Mat, v: Vec, mu: Scalar) -> tuple[Phase, Phase, Bool[A
     dtype = C.dtype
     bl = blocks(C)
     speed, theta, d1 = initial_slip(v, mu)
-    b1 = C @ d1
-    rate = jnp.dot(b1[:-1], theta)
+    b1 = matvec(C, d1)
+    rate = vdot(b1[:-1], theta)
     slipping = speed > 0
     decel = slipping & (rate < 0)
     if dim == 3:
@@ -384,7 +472,7 @@ def closed_form_phases(C: Mat, v: Vec, mu: Scalar) -> tuple[Phase, Phase, Bool[A
         decel = decel & (straight | (mu > 0))
     L1 = jnp.where(decel, safe_div(speed, -rate, decel), jnp.where(slipping, jnp.inf, 0.0))
     start = Point(jnp.zeros(dim, dtype), jnp.zeros((), dtype), jnp.zeros((), dtype))
-    ph1 = make_phase(C, v, start, d1, L1)
+    ph1 = make_phase(C, v, start, d1, L1, at_start=True)
     stops = jnp.isfinite(L1)
     P1 = at(ph1, jnp.where(stops, L1, 0.0))
     d2, can_stick = after_stick_direction(bl, mu)
@@ -392,8 +480,69 @@ def closed_form_phases(C: Mat, v: Vec, mu: Scalar) -> tuple[Phase, Phase, Bool[A
     return ph1, ph2, can_stick
 
 
+def _at_components(ph: Phase, x: Scalar) -> Point:
+    """`at` for a phase whose vectors are tuples of components (`planar_phases`)."""
+    s = ph.start
+    return Point(
+        tuple(i + d * x for i, d in zip(s.I, ph.d)),  # pyright: ignore
+        s.W + ph.V[-1] * x + 0.5 * ph.b[-1] * x * x,
+        s.E + ph.Z * x + 0.5 * ph.phi * x * x,
+    )
+
+
+def planar_phases(C: Mat, v: Vec, mu: Scalar) -> tuple[Phase, Phase, Bool[Array, ""]]:
+    """`closed_form_phases` of a planar contact written out in the components `(t, n)`: the phases'
+    vectors are tuples of scalars, not arrays. The same formulas; under `jax.vmap` they are
+    elementwise arithmetic on columns, which XLA fuses (a stacked 2-vector would be a concatenation,
+    materialised between loops; issue 12). `d_n = 1` is the number 1."""
+    K, c, cnn = C[0, 0], C[0, 1], C[1, 1]
+    vt, vn = v[0], v[1]
+    dtype = C.dtype
+    zero = jnp.zeros((), dtype)
+    # phase 1: slip in the direction theta = sign(V_t-), d = (-mu theta, 1)
+    speed = jnp.abs(vt)
+    theta = jnp.sign(vt)
+    d1t = -mu * theta
+    b1t = K * d1t + c
+    b1n = c * d1t + cnn
+    rate = b1t * theta
+    slipping = speed > 0
+    decel = slipping & (rate < 0)
+    L1 = jnp.where(decel, safe_div(speed, -rate, decel), jnp.where(slipping, jnp.inf, 0.0))
+    start = Point((zero, zero), zero, zero)  # pyright: ignore
+    ph1 = Phase(start, (vt, vn), (d1t, 1.0), (b1t, b1n), vt * d1t + vn, d1t * b1t + b1n, L1)  # pyright: ignore
+    stops = jnp.isfinite(L1)
+    P1 = _at_components(ph1, jnp.where(stops, L1, 0.0))
+    # phase 2: stick along s / s_n (d_t = -c / K) if friction can hold (|c / K| <= mu), else slip
+    # resumed in the direction sign(c) (reversal: condition 3.6 in 2-D)
+    kinv_c = div(c, K)
+    r = jnp.abs(kinv_c)
+    eps = jnp.finfo(dtype).eps
+    can_stick = r <= mu * (1 + 16 * eps) + 16 * eps * r
+    d2t = jnp.where(can_stick, -kinv_c, -mu * jnp.sign(c))
+    It, In = P1.I
+    V2t = vt + K * It + c * In
+    V2n = vn + c * It + cnn * In
+    b2t = K * d2t + c
+    b2n = c * d2t + cnn
+    inf = jnp.asarray(jnp.inf, dtype)
+    ph2 = Phase(P1, (V2t, V2n), (d2t, 1.0), (b2t, b2n), V2t * d2t + V2n, d2t * b2t + b2n, inf)  # pyright: ignore
+    return ph1, ph2, can_stick
+
+
+def _stacked(pt: Point) -> Point:
+    return Point(jnp.stack(pt.I), pt.W, pt.E)
+
+
 def closed_form_path(C: Mat, v: Vec, mu: Scalar, rule: RuleSpec) -> Path:
     """The exact path of a contact whose slip direction does not turn (module docstring)."""
+    if C.shape[0] == 2:
+        ph1, ph2, can_stick = planar_phases(C, v, mu)
+        I1 = _first_of_components(ph1, find_compression_end(ph1), ph2, find_compression_end(ph2))
+        I0 = _first_of_components(ph1, find_min_energy(ph1), ph2, find_min_energy(ph2))
+        f1 = find_end(ph1, rule, v, I1, I0)
+        end = _first_of_components(ph1, f1, ph2, find_end(ph2, rule, v, I1, I0))
+        return Path(_stacked(I1), _stacked(I0), _stacked(end), ph1.length, can_stick)
     ph1, ph2, can_stick = closed_form_phases(C, v, mu)
     I1 = first_of(ph1, find_compression_end(ph1), ph2, find_compression_end(ph2))
     I0 = first_of(ph1, find_min_energy(ph1), ph2, find_min_energy(ph2))
@@ -407,7 +556,7 @@ def frictionless_path(C: Mat, v: Vec, rule: RuleSpec) -> Path:
     dtype = C.dtype
     n = unit_normal(dim, dtype)
     start = Point(jnp.zeros(dim, dtype), jnp.zeros((), dtype), jnp.zeros((), dtype))
-    ph = make_phase(C, v, start, n, jnp.asarray(jnp.inf, dtype))
+    ph = make_phase(C, v, start, n, jnp.asarray(jnp.inf, dtype), at_start=True)
     I1 = at(ph, find_compression_end(ph).x)
     I0 = I1
     end = at(ph, find_end(ph, rule, v, I1, I0).x)

@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from ._closed_form import safe_div, safe_norm
+from ._closed_form import safe_div, safe_sqrt
 from ._restitution import AbstractRule, RuleSpec, _is_concrete, check_numeric
 from ._solution import Solution, Status
 from ._solve import solve
@@ -153,20 +153,23 @@ def sphere_rebound(
         w = jnp.zeros(3, dtype)
     grazing = angle_deg == 90  # cos(pi / 2) is 6e-17 in floating point: exactly no impact
     v_n = jnp.where(grazing, 0.0, -speed * jnp.cos(a))
-    v = jnp.stack([speed * jnp.sin(a), jnp.zeros((), dtype), v_n])
+    # In components (tuples), stacked only where `solve` takes arrays (issue 12).
+    zero = jnp.zeros((), dtype)
+    v = (speed * jnp.sin(a), zero, v_n)
     if not throw:
-        v = jnp.where(outside, jnp.nan, v)  # solved as invalid (NaN), reported as invalid_input
+        # solved as invalid (NaN), reported as invalid_input
+        v = tuple(jnp.where(outside, jnp.nan, x) for x in v)
     # contact-point velocity, w x r with r = (0, 0, -R)
-    V = v + jnp.stack([-R * w[1], R * w[0], jnp.zeros((), dtype)])
+    V = (v[0] - R * w[1], v[1] + R * w[0], v[2])
     k_t = 1.0 / m if particle else 1.0 / m + R * R / J
     if planar:
-        C = jnp.diag(jnp.stack([k_t, 1.0 / m]))
+        C = jnp.stack([jnp.stack([k_t, zero]), jnp.stack([zero, 1.0 / m])])
         sol = solve(C, jnp.stack([V[0], V[2]]), mu=mu, rule=rule, **solve_options)
-        I = jnp.stack([sol.impulse[0], jnp.zeros((), dtype), sol.impulse[1]])
+        I = (sol.impulse[0], zero, sol.impulse[1])
     else:
         C = jnp.diag(jnp.stack([k_t, k_t, 1.0 / m]))
-        sol = solve(C, V, mu=mu, rule=rule, **solve_options)
-        I = sol.impulse
+        sol = solve(C, jnp.stack(V), mu=mu, rule=rule, **solve_options)
+        I = (sol.impulse[0], sol.impulse[1], sol.impulse[2])
     obs, v_plus, w_plus = rebound_observables(v, w, I, sol.energy_change, m, R, J, particle)
     if not throw:
         code = jnp.where(
@@ -175,8 +178,11 @@ def sphere_rebound(
             sol.status_code,
         ).astype(sol.status_code.dtype)
         sol = eqx.tree_at(lambda s: s.status._value, sol, code)  # pyright: ignore
-    # A row without an impact (or an invalid one) has nothing an experiment would measure.
-    unmeasured = (sol.status_code == Status.no_impact._value) | outside  # pyright: ignore
+    # A row without an impact (or an invalid one) has nothing an experiment would measure. No impact
+    # is `solve`'s own test (`V_n- >= 0` of valid data; an invalid row's values are NaN already),
+    # written on the contact velocity rather than read from the status: the status depends on the
+    # overflow check of every field of the solution, which the observables do not need (issue 12).
+    unmeasured = (V[2] >= 0) | outside
 
     def measured(x):
         return jnp.where(unmeasured, jnp.nan, x)
@@ -212,21 +218,24 @@ def rebound_observables(v, w, I, energy_change, m, R, J, particle: bool = False)
     that receives the impulse `I` at its contact point `r = (0, 0, -R)` (the module docstring's
     definitions): the five observables by name, and the centre's velocity and the spin after it.
     Shared by every contact model of a sphere on a plane (rigid or compliant)."""
-    z = jnp.zeros((), v.dtype)
-    v_plus = v + I / m
+    # In components (issue 12): under vmap a `jnp.dot` of 3-vectors is a batched `dot` and a stacked
+    # vector a concatenation, both materialised between XLA's loops; sums of component products fuse.
+    vx, vy, vz = v[0], v[1], v[2]
+    wx, wy, wz = w[0], w[1], w[2]
+    ux, uy, uz = vx + I[0] / m, vy + I[1] / m, vz + I[2] / m  # v+
     if particle:
-        w_plus = w
-        T_minus = 0.5 * m * jnp.dot(v, v)
+        ox, oy, oz = wx, wy, wz
+        T_minus = 0.5 * m * (vx * vx + vy * vy + vz * vz)
     else:
-        w_plus = w + jnp.stack([R * I[1], -R * I[0], z]) / J
-        T_minus = 0.5 * m * jnp.dot(v, v) + 0.5 * J * jnp.dot(w, w)
-    speed_t = safe_norm(v[:2])
-    along = safe_div(jnp.dot(v_plus[:2], v[:2]), speed_t * speed_t, speed_t > 0, jnp.nan)
+        ox, oy, oz = wx + R * I[1] / J, wy - R * I[0] / J, wz  # w+
+        T_minus = 0.5 * m * (vx * vx + vy * vy + vz * vz) + 0.5 * J * (wx * wx + wy * wy + wz * wz)
+    speed2_t = vx * vx + vy * vy
+    along = safe_div(ux * vx + uy * vy, speed2_t, speed2_t > 0, jnp.nan)
     obs = {
-        "normal_cor": -v_plus[2] / v[2],
+        "normal_cor": -uz / vz,
         "tangential_cor": along,
         "loss_coefficient": -energy_change / T_minus,
-        "rebound_spin_rad_s": safe_norm(w_plus),
-        "rebound_angle_deg": jnp.rad2deg(jnp.arctan2(safe_norm(v_plus[:2]), v_plus[2])),
+        "rebound_spin_rad_s": safe_sqrt(ox * ox + oy * oy + oz * oz),
+        "rebound_angle_deg": jnp.rad2deg(jnp.arctan2(safe_sqrt(ux * ux + uy * uy), uz)),
     }
-    return obs, v_plus, w_plus
+    return obs, jnp.stack([ux, uy, uz]), jnp.stack([ox, oy, oz])

@@ -1,5 +1,6 @@
 """`jaximpact.solve`: one contact, validated, solved on the cheapest exact path, assembled."""
 
+import functools
 from typing import Literal
 
 import diffrax as dfx
@@ -13,10 +14,12 @@ from ._closed_form import (
     Path,
     closed_form_path,
     frictionless_path,
+    matvec,
     safe_div,
     safe_norm,
     safe_sqrt,
     turn_rate,
+    vdot,
 )
 from ._restitution import (
     RULE_KINDS,
@@ -110,11 +113,20 @@ def _invalid_codes(C, v, mu, k, lo, hi):
     """Per-contact validation, as an integer status (0 if fine). Traceable."""
     dtype = C.dtype
     eps = jnp.finfo(dtype).eps
-    finite = jnp.all(jnp.isfinite(C)) & jnp.all(jnp.isfinite(v)) & jnp.isfinite(k)
+    # Component by component (no reductions over the 2 or 3 components of a row: under vmap they would
+    # not fuse with the rest of the closed form, issue 12).
+    dim = C.shape[0]
+    finite = jnp.isfinite(k)
+    for x in [C[i, j] for i in range(dim) for j in range(dim)] + [v[i] for i in range(dim)]:
+        finite = finite & jnp.isfinite(x)
     if mu is not None:
         finite = finite & jnp.isfinite(mu)
-    cmax = jnp.max(jnp.abs(C))
-    sym = jnp.max(jnp.abs(C - C.T)) <= jnp.sqrt(eps) * cmax
+    cmax = functools.reduce(jnp.maximum, [jnp.abs(C[i, j]) for i in range(dim) for j in range(dim)])
+    asym = functools.reduce(
+        jnp.maximum,
+        [jnp.abs(C[i, j] - C[j, i]) for i in range(dim) for j in range(i + 1, dim)],
+    )
+    sym = asym <= jnp.sqrt(eps) * cmax
     Cs = 0.5 * (C + C.T)
     # Sylvester's criterion on the leading minors.
     m1 = Cs[0, 0]
@@ -319,6 +331,9 @@ def solve(
         hi = jnp.ones((), dtype)
     elif isinstance(rule, AbstractRule):
         spec = rule_spec(rule, dtype)
+        # A rule class is static (its kind a Python int): only its own end is built (`find_end`),
+        # a smaller program that compiles faster (issue 12); a `RuleSpec` keeps the kind as data.
+        spec = spec._replace(kind=int(RULE_KINDS[rule.name]))
         lo, hi = (jnp.asarray(b, dtype) for b in rule.bounds)
     else:
         raise TypeError(
@@ -376,30 +391,77 @@ def solve(
     return sol
 
 
+def _closed_form_only(C, muv, path) -> bool:
+    """Whether `solve` takes a closed form for every row (statically): frictionless, planar (but for
+    `path="ode"`), or `path="closed_form"`. Then no integrator is built at all, and the rows run as
+    one fused kernel (`_fused.rows`)."""
+    return muv is None or path == "closed_form" or (C.shape[0] == 2 and path != "ode")
+
+
 @eqx.filter_jit
 def _solve_impl(C, v, muv, spec, lo, hi, opts, opts_stiff, path, throw, stiff_mode):
+    stand_in = not _closed_form_only(C, muv, path)
+    sol = _solve_rows(
+        C, v, muv, spec, lo, hi, opts.rtol, opts, opts_stiff, path, stiff_mode, stand_in
+    )
+    if throw:
+        # Raised on the whole solution (every output carries the check, so none can be used without
+        # it): invalid input (the status is the validation's code) and the failures that only the
+        # solve finds (max_steps, diffrax, overflow). Checked after the solve rather than on `C`
+        # before it, so that no value of the row depends on the validation (issue 12).
+        status = sol.status._value  # pyright: ignore
+        codes = sorted(_MESSAGES)
+        fails = (
+            Status.max_steps_reached._value,  # pyright: ignore
+            Status.solver_failed._value,  # pyright: ignore
+            Status.overflow._value,  # pyright: ignore
+        )
+        every = codes + [int(f) for f in fails]
+        msgs = [_MESSAGES[c] for c in codes] + list(_FAILURE_MESSAGES)
+        hit = [status == c for c in every]
+        index = functools.reduce(
+            lambda acc, i: jnp.where(hit[i], i, acc), range(len(every)), jnp.zeros((), jnp.int32)
+        )
+        sol = eqx.branched_error_if(sol, functools.reduce(jnp.logical_or, hit), index, msgs)
+    return sol
+
+
+def _solve_rows(C, v, muv, spec, lo, hi, rtol, opts, opts_stiff, path, stiff_mode, stand_in=True):
+    """One row of `solve`, without raising: the validated, solved, assembled and masked `Solution`
+    with its status."""
     dtype = C.dtype
     k = spec.k
     code = _invalid_codes(C, v, muv, k, lo, hi)
-    if throw:
-        codes = sorted(_MESSAGES)
-        index = jnp.searchsorted(jnp.asarray(codes), code)
-        C = eqx.branched_error_if(
-            C, code != 0, jnp.clip(index, 0, len(codes) - 1), [_MESSAGES[c] for c in codes]
-        )
     invalid = code != 0
     no_impact = (~invalid) & (v[-1] >= 0)
     bad = invalid | no_impact
 
-    # Rows that are not solved get safe stand-in data, so that nothing they compute (values or
-    # gradients) is NaN and no while loop of a vmapped batch is kept running by them.
-    dim = C.shape[0]
-    eye = jnp.eye(dim, dtype=dtype)
-    v_safe = jnp.zeros(dim, dtype).at[-1].set(-1.0)
-    Cw = jnp.where(bad, eye, 0.5 * (C + C.T))
-    vw = jnp.where(bad, v_safe, v)
-    muw = None if muv is None else jnp.where(bad, 0.0, muv)
-    kw = jnp.where(bad, 0.5, k)
+    if stand_in:
+        # Rows that are not solved get safe stand-in data, so that nothing they compute (values or
+        # gradients) is NaN and no while loop of a vmapped batch is kept running by them.
+        dim = C.shape[0]
+        eye = jnp.eye(dim, dtype=dtype)
+        v_safe = jnp.zeros(dim, dtype).at[-1].set(-1.0)
+        Cw = jnp.where(bad, eye, 0.5 * (C + C.T))
+        vw = jnp.where(bad, v_safe, v)
+        muw = None if muv is None else jnp.where(bad, 0.0, muv)
+        kw = jnp.where(bad, 0.5, k)
+    else:
+        # The closed form alone (no loop to keep short) runs on the data as given: stand-ins would
+        # make every value depend on the validation, which XLA's CPU backend then recomputes in each
+        # loop of the program (it ends a loop at every division used twice); that was 3/4 of the
+        # planar program's flops (issue 12). A bad row's values are replaced by the mask below, and
+        # its derivatives are cut at both ends: the mask's select gives its outputs a zero tangent
+        # (forward mode), and the guard here gives its inputs a zero cotangent (reverse mode), so a
+        # NaN partial inside never meets a nonzero factor. `where(bad, stop_gradient(x), x)` is `x`
+        # as a value (XLA drops the select), so the forward program does not change.
+        def guard(x):
+            return jnp.where(bad, jax.lax.stop_gradient(x), x)
+
+        Cw = guard(0.5 * (C + C.T))
+        vw = guard(v)
+        muw = None if muv is None else guard(muv)
+        kw = guard(k)
     rw = spec._replace(k=kw)
 
     path_, steps, failed, used_ode = _solve_path(
@@ -414,7 +476,7 @@ def _solve_impl(C, v, muv, spec, lo, hi, opts, opts_stiff, path, throw, stiff_mo
     solved = ~bad
     overflow = solved & ~_finite_result(sol)
     eps = jnp.finfo(dtype).eps
-    slack = jnp.maximum(64 * eps, 100 * opts.rtol) * safe_norm(v)
+    slack = jnp.maximum(64 * eps, 100 * rtol) * safe_norm(v)
     approaching = solved & ~overflow & (sol.v_plus[-1] < -slack)
     status = jnp.where(
         invalid,
@@ -437,13 +499,6 @@ def _solve_impl(C, v, muv, spec, lo, hi, opts, opts_stiff, path, throw, stiff_mo
             ),
         ),
     )
-    if throw:
-        status = eqx.branched_error_if(
-            status,
-            (failed > 0) | overflow,
-            jnp.where(failed > 0, jnp.clip(failed - 1, 0, 1), 2),
-            list(_FAILURE_MESSAGES),
-        )
     sol = _mask(sol, C.astype(dtype), v, invalid, no_impact)
     status = jnp.asarray(status, jnp.asarray(Status.successful._value).dtype)  # pyright: ignore
     return eqx.tree_at(lambda s: s.status._value, sol, status)  # pyright: ignore
@@ -455,8 +510,16 @@ STIFF_CONDITION = 1e5
 def _finite_result(sol: Solution):
     """Whether every value of a solved row that must be finite is (p_stick and the coefficients may
     be NaN by definition)."""
-    ok = jnp.all(jnp.isfinite(sol.impulse)) & jnp.all(jnp.isfinite(sol.v_plus))
-    for x in (sol.energy_change, sol.energy_change_integral, sol.normal_work, sol.p_end):
+    dim = sol.impulse.shape[0]
+    ok = jnp.isfinite(sol.impulse[0]) & jnp.isfinite(sol.v_plus[0])
+    for x in (
+        *(sol.impulse[i] for i in range(1, dim)),
+        *(sol.v_plus[i] for i in range(1, dim)),
+        sol.energy_change,
+        sol.energy_change_integral,
+        sol.normal_work,
+        sol.p_end,
+    ):
         ok = ok & jnp.isfinite(x)
     return ok
 
@@ -466,7 +529,7 @@ def _solve_path(C, v, mu, rule, opts, choice, opts_stiff, stiff_mode):
     zero = jnp.zeros((), jnp.int32)
     if mu is None:
         return frictionless_path(C, v, rule), zero, zero, jnp.asarray(False)
-    if choice == "closed_form":
+    if choice == "closed_form" or (dim == 2 and choice != "ode"):
         return closed_form_path(C, v, mu, rule), zero, zero, jnp.asarray(False)
     vscale = safe_norm(v)
     slip0 = safe_norm(v[:-1])
@@ -475,11 +538,10 @@ def _solve_path(C, v, mu, rule, opts, choice, opts_stiff, stiff_mode):
         C3, v3 = (C, v) if dim == 3 else _embed_planar(C, v)
         use = can_integrate
     else:
-        if dim == 2:
-            return closed_form_path(C, v, mu, rule), zero, zero, jnp.asarray(False)
         C3, v3 = C, v
         eps = jnp.finfo(C.dtype).eps
-        turning = turn_rate(C, v, mu) > 64 * eps * jnp.trace(C) * vscale
+        trace = C[0, 0] + C[1, 1] + C[2, 2]
+        turning = turn_rate(C, v, mu) > 64 * eps * trace * vscale
         use = can_integrate & turning
     # A 3-D slip below the stick threshold is not integrated; its direction would still turn, so
     # the closed form must not hold it fixed for the whole collision: it starts from no slip (an
@@ -487,6 +549,7 @@ def _solve_path(C, v, mu, rule, opts, choice, opts_stiff, stiff_mode):
     tiny = (~can_integrate) & (mu > 0) & (dim == 3)
     v_cf = jnp.where(tiny, v.at[:-1].set(0.0), v)
     cf = closed_form_path(C, v_cf, mu, rule)
+    rule = rule._replace(kind=jnp.asarray(rule.kind, jnp.int32))  # the integrators take it as data
     # An ill-conditioned C makes the slip phase stiff (time scales 1 / eig(C)): explicit solvers then
     # need ~cond(C) steps. Above STIFF_CONDITION the implicit `stiff_solver` takes over. With concrete
     # data only the branch needed is built; traced (jit, vmap) both are, each zero-length on the rows
@@ -553,9 +616,14 @@ def _project_planar(path: Path) -> Path:
 
 def _assemble(C, v, mu, path: Path, steps, used_ode) -> Solution:
     dtype = C.dtype
-    I = path.end.I
-    v_plus = v + C @ I
-    dT = 0.5 * jnp.dot(v + v_plus, I)
+    dim = C.shape[0]
+    # In components, stacked only into the outputs: under vmap a stacked vector that feeds further
+    # arithmetic is a concatenation XLA writes to memory between loops (issue 12).
+    Ic = [path.end.I[i] for i in range(dim)]
+    vpc = [v[i] + vdot(C[i], path.end.I) for i in range(dim)]
+    I = jnp.stack(Ic)
+    v_plus = jnp.stack(vpc)
+    dT = 0.5 * vdot(v + v_plus, I)
     I1, I0, end = path.I1, path.I0, path.end
     p1, p0, p2 = I1.p, I0.p, end.p
     eps = jnp.finfo(dtype).eps
@@ -574,7 +642,7 @@ def _assemble(C, v, mu, path: Path, steps, used_ode) -> Solution:
     W1 = I1.W
     r_s = safe_div(end.W - W1, -W1, W1 < 0, jnp.nan)
     stronge = jnp.sign(p2 - p1) * safe_sqrt(jnp.abs(r_s))
-    E0 = jnp.dot(v, I0.I) + 0.5 * jnp.dot(I0.I, C @ I0.I)  # Kelvin at I0 (2.5)
+    E0 = vdot(v, I0.I) + 0.5 * vdot(I0.I, matvec(C, I0.I))  # Kelvin at I0 (2.5)
     r_i = safe_div(dT - E0, -E0, E0 < 0, jnp.nan)
     ivanov = jnp.sign(p2 - p0) * safe_sqrt(jnp.abs(r_i))
     stronge = jnp.where(jnp.isfinite(r_s), stronge, jnp.nan)
@@ -608,9 +676,9 @@ def _mask(sol: Solution, C, v, invalid, no_impact) -> Solution:
     def scalar(x, at_rest):
         return jnp.where(invalid, nan, jnp.where(no_impact, at_rest, x))
 
-    vec0 = jnp.zeros_like(sol.impulse)
-    impulse = jnp.where(invalid, nan, jnp.where(no_impact, vec0, sol.impulse))
-    v_plus = jnp.where(invalid, nan, jnp.where(no_impact, v, sol.v_plus))
+    dim = sol.impulse.shape[0]
+    impulse = jnp.stack([scalar(sol.impulse[i], zero) for i in range(dim)])
+    v_plus = jnp.stack([scalar(sol.v_plus[i], v[i]) for i in range(dim)])
     coeffs = jax.tree_util.tree_map(
         lambda x: jnp.where(invalid | no_impact, nan, x), sol.coefficients
     )

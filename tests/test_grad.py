@@ -18,9 +18,9 @@ At a regime switch (stick exactly at the end; stick exactly at the end of compre
 is finite and equals one of the one-sided derivatives; no gradient is NaN, including `V_tau- = 0`,
 `mu = 0` and grazing impacts.
 
-Cost. The rule is data inside `solve` (one compiled implementation serves every rule), so the
-batched derivatives run eagerly around that one compiled function: each transformation (jvp,
-vjp, plain values) of each contact dimension is compiled once, whatever the rule. Every call uses
+Cost. The batched derivatives run eagerly around `solve`'s compiled function: each transformation
+(jvp, vjp, plain values) of each contact dimension and rule class is compiled once (a rule class is
+static in `solve`, so that only its own end is built). Every call uses
 the same batch size (`ROWS`) so that nothing is compiled twice. Finite differences reuse the forward
 call: the nominal case and its stencil points are rows of one batch, and the values come back as
 the auxiliary output of `jax.jacfwd`.
