@@ -5,6 +5,11 @@
 - For comparison in the same run: the same planar formulas written by hand in `jax.numpy` on
   structure-of-arrays columns (`planar_soa`, what the closed form costs without `solve`'s generality)
   and in numpy (`bench_baselines.planar_numpy`).
+- The practical write limit (issue 12): the rate at which `jax.jit` fills freshly allocated outputs of
+  the kernel's output bytes (page faults included), measured beside each kernel at N = 1e6 and the
+  largest N.
+- The compiled programs' top-level operations (`hlo_entry_ops*`: each top-level fusion or `dot` writes
+  an N-row array) for the planar `solve`, `sphere_rebound` and the column kernel.
 - Bandwidth: `a + b` on arrays of 256 MB (bytes = 3 x size) with numpy into a preallocated output and
   with `jax.jit` into a donated buffer; the limit for a path is (bytes in + bytes out per impact) /
   bandwidth. Fresh-output `jnp` addition (which pays for first-touch page faults) is recorded too.
@@ -83,6 +88,30 @@ def measure_bandwidth(mode: Mode) -> dict:
     # The limit: the best streaming rate measured (the machine, not one library's allocator).
     res["limit_gb_s"] = max(res["numpy_add_gb_s"], res["jnp_add_donated_gb_s"])
     return res
+
+
+def measure_write_limit(mode: Mode, n: int, outputs: int, dtype: str) -> dict:
+    """The practical write limit of a kernel with `outputs` values per row (issue 12): the rate at which
+    `jax.jit` fills freshly allocated outputs of the same bytes (`n` rows, `outputs` values each, from a
+    traced scalar, so nothing is read), first-touch page faults included, as every call of a kernel
+    with new outputs pays them. Rows per second."""
+    import jax
+    import jax.numpy as jnp
+
+    x = jnp.asarray(1.5, dtype)
+    if outputs == 2:
+        fn = jax.jit(lambda x: jnp.full((n, 2), x))  # the impulse of a planar contact
+    else:
+        fn = jax.jit(lambda x: tuple(jnp.full((n,), x + i) for i in range(outputs)))
+    t = time_call(lambda: fn(x), mode, repeats=pick(mode, 3, 7, 11))
+    t.pop("output")
+    return {
+        "n": n,
+        "outputs": outputs,
+        "dtype": dtype,
+        "rows_per_s": n / t["median_s"],
+        "timing": t,
+    }
 
 
 def planar_soa(K, c, cnn, vt, vn, mu, e):
@@ -188,6 +217,14 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
         )
     )
     res["hlo_entry_ops_soa"] = _entry_ops(jax.jit(planar_soa).lower(*soa_small).compile().as_text())
+    sph_small = tuple(jnp.asarray(x) for x in sphere_inputs(64, seed=4))
+    res["hlo_entry_ops_sphere"] = _entry_ops(
+        jax.jit(jax.vmap(sphere)).lower(*sph_small).compile().as_text()
+    )
+    # What `solve` traces for planar and sphere inputs: no integrator (a `while` loop would be the
+    # diffrax path, built into the program although no row takes it)
+    res["planar_program_has_while"] = " while(" in hlo
+    res["write_limit"] = []
 
     for dtype in pick(mode, ("float64",), ("float64", "float32"), ("float64", "float32")):
         dt = np.dtype(dtype)
@@ -233,6 +270,17 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
                     pt["cost_analysis"] = _cost(jax.jit(fn).lower(*args).compile())
                 series["points"].append(pt)
                 log(f"  {dtype} {path} N={n:.0e}: {pt['impacts_per_s'] / 1e6:.2f} M/s")
+            if path in ("planar", "sphere"):
+                # the write limit at N = 1e6 and the largest N, measured beside the kernels
+                outs = BYTES_VALUES[path]["out"]
+                series["write_limit"] = {}
+                for n in sorted({min(10**6, max(sizes)), max(sizes)}):
+                    wl = measure_write_limit(mode, n, outs, dtype)
+                    series["write_limit"][str(n)] = wl
+                    res["write_limit"].append({"path": path, **wl})
+                    log(
+                        f"  {dtype} write limit ({outs} outputs) N={n:.0e}: {wl['rows_per_s'] / 1e6:.1f} M rows/s"
+                    )
             bv = BYTES_VALUES.get(path if path != "numpy" else "planar_soa")
             series["bytes_per_impact"] = (bv["in"] + bv["out"]) * dt.itemsize
             series["limit_impacts_per_s"] = bw["limit_gb_s"] * 1e9 / series["bytes_per_impact"]

@@ -309,36 +309,68 @@ def targets(R: dict) -> list[dict]:
     if tp and "series" in tp:
         n = max(p["n"] for p in tp["series"][0]["points"])
         n6 = 10**6 if n >= 10**6 else n
+
+        def rate_target(name, p, goal):
+            r = p["impacts_per_s"]
+            add(
+                name,
+                _rate(r),
+                _rate(goal),
+                r >= goal,
+                f"{r / goal:.2f}x the target" if r >= goal else f"missed by {goal / r:.1f}x",
+            )
+
         s = _find(tp["series"], "planar", "float64")
         p = _point(s, n6)
         if p:
             r = p["impacts_per_s"]
+            rate_target(f"planar `solve` >= 40 M impacts/s at N = {n6:.0e}", p, 40e6)
+            q = _point(_find(tp["series"], "planar_soa", "float64"), n6)
+            if q:
+                ratio = r / q["impacts_per_s"]
+                add(
+                    f"planar `solve` >= 0.7x the hand-written column kernel (N = {n6:.0e})",
+                    f"{ratio:.2f}x ({_rate(q['impacts_per_s'])} column kernel)",
+                    ">= 0.7x",
+                    ratio >= 0.7,
+                    "met" if ratio >= 0.7 else f"missed by {0.7 / ratio:.1f}x",
+                )
+            wl = (s.get("write_limit") or {}).get(str(n6))
+            if wl:
+                lim = wl["rows_per_s"]
+                add(
+                    f"planar `solve` within 3x of the write limit (N = {n6:.0e})",
+                    f"{lim / r:.2f}x below ({_rate(lim)} write limit)",
+                    "<= 3x",
+                    lim / r <= 3,
+                    "met" if lim / r <= 3 else f"missed by {lim / r / 3:.1f}x",
+                )
+            c = p["timing"].get("compile_s")
+            if c is not None:
+                add(
+                    "compile of the planar program <= 1 s",
+                    f"{c:.2f} s",
+                    "<= 1 s",
+                    c <= 1.0,
+                    "met" if c <= 1.0 else f"missed by {c:.1f}x",
+                )
+        p7 = _point(s, 10**7)
+        if p7:
+            rate_target("planar `solve` >= 30 M impacts/s at N = 1e7", p7, 30e6)
+        s32 = _find(tp["series"], "planar", "float32")
+        p32 = _point(s32, n6)
+        if p and p32:
+            f = p32["impacts_per_s"] / p["impacts_per_s"]
             add(
-                f"closed form (planar solve) >= 40 M impacts/s at N = {n6:.0e}",
-                _rate(r),
-                "40 M/s",
-                r >= 40e6,
-                f"{r / 40e6:.2f}x the target" if r >= 40e6 else f"missed by {40e6 / r:.1f}x",
+                f"planar `solve` float32 >= 1.5x float64 (N = {n6:.0e})",
+                f"{f:.2f}x ({_rate(p32['impacts_per_s'])})",
+                ">= 1.5x",
+                f >= 1.5,
+                "met" if f >= 1.5 else f"missed by {1.5 / f:.2f}x",
             )
-            lim = s["limit_impacts_per_s"]
-            add(
-                "closed form within 3x of the bandwidth limit",
-                f"{lim / r:.1f}x below ({_rate(lim)} limit)",
-                "<= 3x",
-                lim / r <= 3,
-                "met" if lim / r <= 3 else f"missed by {lim / r / 3:.1f}x",
-            )
-        s = _find(tp["series"], "sphere", "float64")
-        p = _point(s, n6)
-        if p:
-            r = p["impacts_per_s"]
-            add(
-                f"closed form (sphere_rebound) >= 40 M impacts/s at N = {n6:.0e}",
-                _rate(r),
-                "40 M/s",
-                r >= 40e6,
-                f"{r / 40e6:.2f}x the target" if r >= 40e6 else f"missed by {40e6 / r:.1f}x",
-            )
+        ps = _point(_find(tp["series"], "sphere", "float64"), n6)
+        if ps:
+            rate_target(f"`sphere_rebound` (five observables) >= 30 M/s at N = {n6:.0e}", ps, 30e6)
     bt = R.get("batch_tail")
     if bt and "plain" in bt:
         big = [p for p in bt["plain"] if p["n"] >= 10_000]
@@ -403,12 +435,13 @@ def targets(R: dict) -> list[dict]:
                     "met" if f <= 2 else f"missed by {f / 2:.2f}x",
                 )
             if rv is not None:
+                g_rv = 3 if kind == "closed_form" else 4  # issue 12 for the closed form
                 add(
-                    f"gradient / forward, reverse mode, {label}",
+                    f"gradient / forward, reverse mode, 3 parameters, {label}",
                     f"{rv:.2f}",
-                    "<= 4",
-                    rv <= 4,
-                    "met" if rv <= 4 else f"missed by {rv / 4:.2f}x",
+                    f"<= {g_rv}",
+                    rv <= g_rv,
+                    "met" if rv <= g_rv else f"missed by {rv / g_rv:.2f}x",
                 )
     return T
 
@@ -563,6 +596,41 @@ def _sec_throughput(R, figs):
         f"spin -> five observables). Keeping more fields of the `Solution` raises the bytes and lowers the limit.",
         "",
     ]
+    wls = tp.get("write_limit") or []
+    if wls:
+        lines += [
+            "Practical write limit (issue 12): the rate at which `jax.jit` fills freshly allocated outputs of a "
+            "kernel's output bytes (from a traced scalar: nothing read; first-touch page faults included), "
+            "measured beside the kernels: "
+            + "; ".join(
+                f"{w['path']} {w['dtype']} ({w['outputs']} values per row) N = {w['n']:.0e}: {_rate(w['rows_per_s'])}"
+                for w in wls
+            )
+            + ".",
+            "",
+        ]
+    hl = [
+        (label, tp.get(key))
+        for label, key in (
+            ("planar `solve`", "hlo_entry_ops"),
+            ("`sphere_rebound`", "hlo_entry_ops_sphere"),
+            ("column kernel", "hlo_entry_ops_soa"),
+        )
+        if tp.get(key)
+    ]
+    if hl:
+        lines += [
+            "Top-level operations of the compiled programs (`jit(vmap(f))`, each writes an N-row array): "
+            + "; ".join(
+                f"{label}: " + ", ".join(f"{v} `{k}`" for k, v in ops.items()) for label, ops in hl
+            )
+            + (
+                "; the planar program builds no integrator loop."
+                if tp.get("planar_program_has_while") is False
+                else "."
+            ),
+            "",
+        ]
     sizes = sorted({p["n"] for s in tp["series"] for p in s["points"]})
     rows = []
     for s in tp["series"]:
@@ -803,11 +871,16 @@ def _sec_gradients(R):
         "reverse_grad_3": "reverse mode, `grad`, 3 parameters",
         "forward_forwardmode_adjoint": "forward pass with `ForwardMode` adjoint (no tangents)",
     }
-    goal = {"forward_jvp_1": 2, "forward_jacfwd_3": 2, "reverse_grad_3": 4}
     for kind in ("closed_form", "ode"):
         g = gr.get(kind)
         if not g:
             continue
+        # issue 12: reverse mode at most 3x on the closed form (4x on the ODE path, issue 5)
+        goal = {
+            "forward_jvp_1": 2,
+            "forward_jacfwd_3": 2,
+            "reverse_grad_3": 3 if kind == "closed_form" else 4,
+        }
         label = (
             f"closed form (planar), N = {g['n']:,}"
             if kind == "closed_form"
@@ -1242,9 +1315,11 @@ def _grad_profile_txt(g) -> str:
     txt = ". XLA's profile of the programs: " + "; ".join(parts) if parts else ""
     return (
         txt
-        + ". The derivative of the select-heavy closed form (every `where` and safe division of every phase "
-        "and milestone, both branches) is a much larger program than the forward, and it is as unfused: each "
-        "top-level operation writes an N-row intermediate."
+        + ". The forward program is a few fused loops; a derivative program is larger: every division or "
+        "square root of the closed form is used by both the value and its derivative, and XLA's CPU backend "
+        "ends a loop at each such value (it does not fuse a division into two consumers), and forward mode "
+        "carries three tangents through every operation. Measured on a machine shared with other sessions: "
+        "the ratios are of programs timed in interleaved rounds, so a change of load affects them alike."
     )
 
 
@@ -1255,54 +1330,49 @@ def _why(R, T) -> str:
         return ""
     lines = ["## Why targets are missed (and the profile that shows it)", ""]
     tp = R.get("throughput")
-    if tp and "series" in tp and any("closed form" in t["target"] for t in missed):
+    if (
+        tp
+        and "series" in tp
+        and any(
+            ("solve`" in t["target"] or "sphere_rebound" in t["target"])
+            and "gradient" not in t["target"]
+            for t in missed
+        )
+    ):
         s = _find(tp["series"], "planar", "float64")
         soa = _find(tp["series"], "planar_soa", "float64")
-        npy = _find(tp["series"], "numpy", "float64")
         n6 = 10**6 if _point(s, 10**6) else max(p["n"] for p in s["points"])
-        p, q, r = _point(s, n6), _point(soa, n6), _point(npy, n6)
-        txt = (
-            f"- **Closed form.** At N = {n6:.0e} the planar `solve` runs at {_rate(p['impacts_per_s'])}, while the same "
-            f"formulas hand-written in `jax.numpy` on columns run at {_rate(q['impacts_per_s']) if q else '-'} and in numpy at "
-            f"{_rate(r['impacts_per_s']) if r else '-'}, in the same process. So the machine and XLA can do it; "
-            f"`solve`'s generality costs the difference."
-        )
+        p, q = _point(s, n6), _point(soa, n6)
+        wl = (s.get("write_limit") or {}).get(str(n6))
         ca = p.get("cost_analysis") or {}
-        if ca:
-            qa = (q or {}).get("cost_analysis") or {}
-            txt += (
-                f" XLA counts {_fmt(_per(ca, 'flops', p['n']))} flops and {_fmt(_per(ca, 'bytes_accessed', p['n']))} bytes "
-                f"accessed per impact in `solve`'s program against {_fmt(_per(qa, 'flops', q['n']) if q else None)} flops and "
-                f"{_fmt(_per(qa, 'bytes_accessed', q['n']) if q else None)} bytes for the column kernel"
-            )
-            eff = (_per(ca, "bytes_accessed", p["n"]) or 0) * p["impacts_per_s"] / 1e9
-            txt += (
-                f": the program moves {_fmt(_per(ca, 'bytes_accessed', p['n']))} bytes per impact where "
-                f"{s['bytes_per_impact']} are needed, {eff:.1f} GB/s at the measured rate{_ops_txt(tp)}. That traffic "
-                f"runs at about the rate `jax.jit` reaches writing into freshly "
-                f"allocated buffers ({tp['bandwidth']['jnp_add_fresh_output_gb_s']:.1f} GB/s, page faults "
-                f"included): at large N the closed form is bound by its intermediates' memory traffic, not by "
-                f"arithmetic and not by its inputs. Written elementwise on columns (the hand-written kernel) "
-                f"the same work is {q['impacts_per_s'] / p['impacts_per_s']:.0f}x faster."
-                if q
+        txt = (
+            f"- **Closed form.** At N = {n6:.0e} the planar `solve` runs at {_rate(p['impacts_per_s'])}"
+            + (f", the hand-written column kernel at {_rate(q['impacts_per_s'])}" if q else "")
+            + (
+                f", and `jax.jit` fills fresh outputs of the same bytes at {_rate(wl['rows_per_s'])}"
+                if wl
                 else ""
             )
-        hlo = tp.get("hlo_custom_calls")
-        if hlo:
+            + f", in the same process (load average at the start {(R['throughput'].get('machine') or {}).get('loadavg_start', ['?'])[0]})"
+            + (
+                f". XLA counts {_fmt(_per(ca, 'flops', p['n']))} flops and "
+                f"{_fmt(_per(ca, 'bytes_accessed', p['n']))} bytes accessed per impact"
+                if ca
+                else ""
+            )
+            + f"{_ops_txt(tp)}. Rates are absolute on a shared 2-core machine: a load above 2 means other "
+            "processes took part of the cores, so the ratios measured side by side are the reliable part."
+        )
+        sph = tp.get("hlo_entry_ops_sphere")
+        if sph:
             txt += (
-                f" Its HLO calls LAPACK ({', '.join(f'`{h}`' for h in hlo)}): `jnp.linalg.solve` on the 1x1 tangential "
-                f"block in `_closed_form.blocks` (and `det`/`solve` on 2x2 and 3x3 blocks in 3-D) become one batched "
-                f"LAPACK call per program, which cannot fuse with the elementwise work; an explicit `c / K` (1x1) or "
-                f"Cramer's rule (2x2) removes them."
+                " The `sphere_rebound` program has "
+                + ", ".join(f"{v} top-level `{k}`" for k, v in sph.items())
+                + ": five separate outputs, and XLA's CPU backend makes one loop per output (it has no "
+                "multi-output loop fusion), each recomputing what it needs, and ends a loop at each "
+                "division or square root used twice."
             )
         lines += [txt]
-        bw = tp["bandwidth"]
-        lines += [
-            f"- **Bandwidth limit.** The limit ({bw['limit_gb_s']:.1f} GB/s over {s['bytes_per_impact']} B = "
-            f"{_rate(s['limit_impacts_per_s'])}) is what a purely streaming kernel could reach; a fresh output "
-            f"buffer per call costs first-touch page faults ({bw['jnp_add_fresh_output_gb_s']:.1f} GB/s for a plain "
-            f"`jnp` add into a new buffer), which every `jit` call with new outputs pays at large N."
-        ]
     bt = R.get("batch_tail")
     if (
         bt
@@ -1375,7 +1445,8 @@ def _why(R, T) -> str:
             bad = [
                 (k, r)
                 for k, r in g["ratios"].items()
-                if (k.startswith("forward_jac") and r > 2) or (k.startswith("reverse") and r > 4)
+                if (k.startswith("forward_jac") and r > 2)
+                or (k.startswith("reverse") and r > (3 if kind == "closed_form" else 4))
             ]
             if bad:
                 lines += [
