@@ -264,16 +264,21 @@ def time_call(
         block(call())
         one = time.perf_counter() - t0
         number = max(1, min(10_000, math.ceil(mode.min_repeat_s / max(one, 1e-7))))
-    ts = []
+    ts, cs = [], []
     for _ in range(repeats):
         t0 = time.perf_counter()
+        c0 = time.process_time()
         for _ in range(number):
             out = call()
         block(out)
         ts.append((time.perf_counter() - t0) / number)
+        cs.append((time.process_time() - c0) / number)
     ts = np.asarray(ts)
     return {
         "median_s": float(np.median(ts)),
+        # CPU time of this process (all its threads) per call: less sensitive than the wall time to
+        # other processes on a shared machine
+        "cpu_median_s": float(np.median(cs)),
         "min_s": float(ts.min()),
         "max_s": float(ts.max()),
         "iqr_s": float(np.percentile(ts, 75) - np.percentile(ts, 25)),

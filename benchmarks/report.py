@@ -1323,6 +1323,11 @@ def _grad_profile_txt(g) -> str:
     )
 
 
+def _load1(res) -> str:
+    la = (res.get("machine") or {}).get("loadavg_start")
+    return f"{la[0]:.1f}" if la else "?"
+
+
 def _why(R, T) -> str:
     """The explanations of missed targets, with the numbers that show them."""
     missed = [t for t in T if not t["met"]]
@@ -1353,7 +1358,7 @@ def _why(R, T) -> str:
                 if wl
                 else ""
             )
-            + f", in the same process (load average at the start {(R['throughput'].get('machine') or {}).get('loadavg_start', ['?'])[0]})"
+            + f", in the same process (load average at the start {_load1(R['throughput'])})"
             + (
                 f". XLA counts {_fmt(_per(ca, 'flops', p['n']))} flops and "
                 f"{_fmt(_per(ca, 'bytes_accessed', p['n']))} bytes accessed per impact"
