@@ -62,11 +62,7 @@ if TYPE_CHECKING:  # the same names, for type checkers and editors
         default_optimizer as default_optimizer,
         fit as fit,
     )
-    from ._observables import (
-        OBSERVABLES as OBSERVABLES,
-        SphereRebound as SphereRebound,
-        sphere_rebound as sphere_rebound,
-    )
+    from ._observables import SphereRebound as SphereRebound, sphere_rebound as sphere_rebound
     from ._restitution import (
         RULE_KINDS as RULE_KINDS,
         AbstractRule as AbstractRule,
@@ -86,6 +82,7 @@ if TYPE_CHECKING:  # the same names, for type checkers and editors
         status_name as status_name,
     )
     from ._solve import default_tolerances as default_tolerances, solve as solve
+    from ._sphere import OBSERVABLES as OBSERVABLES
     from ._sweep import (
         REGIMES as REGIMES,
         SCENES as SCENES,
@@ -147,7 +144,6 @@ _EXPORTS: dict[str, tuple[str, ...]] = {
         "fit",
     ),
     "._observables": (
-        "OBSERVABLES",
         "SphereRebound",
         "sphere_rebound",
     ),
@@ -173,6 +169,7 @@ _EXPORTS: dict[str, tuple[str, ...]] = {
         "default_tolerances",
         "solve",
     ),
+    "._sphere": ("OBSERVABLES",),
     "._sweep": (
         "REGIMES",
         "SCENES",

@@ -40,6 +40,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ._sphere import OBSERVABLES, SOLID_SPHERE
+
 __all__ = [
     "DATASETS",
     "QUANTITIES",
@@ -52,28 +54,13 @@ __all__ = [
     "resolve_dataset",
 ]
 
-QUANTITIES: tuple[str, ...] = (
-    "normal_cor",
-    "tangential_cor",
-    "loss_coefficient",
-    "rebound_spin_rad_s",
-    "rebound_angle_deg",
-)
-"""The quantities a data file may hold, in their canonical order.
-
-| quantity | definition (`-` before impact, `+` after; n normal, t tangential) |
-| --- | --- |
-| `normal_cor` | `-v_n+ / v_n-` of the centre (Newton's kinematic coefficient) |
-| `tangential_cor` | `v_t+ / v_t-` of the centre |
-| `loss_coefficient` | `-DeltaT / T-`, the fraction of kinetic energy lost (with rotation) |
-| `rebound_spin_rad_s` | magnitude of the angular velocity after impact, rad/s |
-| `rebound_angle_deg` | angle of the centre's rebound velocity from the normal, degrees |
-"""
+QUANTITIES = OBSERVABLES
+"""The quantities a data file may hold: [`OBSERVABLES`][] (the same tuple; its docstring defines
+each)."""
 
 COLUMNS: tuple[str, ...] = ("angle_deg", "speed_m_s", "quantity", "value")
 
 _STEEL_DENSITY = 7800.0
-_SOLID_SPHERE = 0.4
 
 
 class DataError(ValueError):
@@ -205,7 +192,7 @@ class SphereSetup:
     radius_m: float
     density_kg_m3: float | None
     mass_kg: float | None = None
-    inertia_factor: float = _SOLID_SPHERE
+    inertia_factor: float = SOLID_SPHERE
     particle: bool = False
     description: str = ""
 
@@ -266,7 +253,7 @@ class SphereSetup:
         """
         if self.particle:
             kind = "particle (no rotation)"
-        elif math.isclose(self.inertia_factor, _SOLID_SPHERE):
+        elif math.isclose(self.inertia_factor, SOLID_SPHERE):
             kind = "solid sphere"
         else:
             kind = "sphere"

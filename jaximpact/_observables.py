@@ -30,6 +30,7 @@ from ._closed_form import safe_div, safe_norm
 from ._restitution import AbstractRule, RuleSpec, _is_concrete, check_numeric
 from ._solution import Solution, Status
 from ._solve import solve
+from ._sphere import OBSERVABLES
 
 _DOMAIN_MESSAGE = (
     "jaximpact.sphere_rebound: the approach angle angle_deg must lie in [0, 90] degrees from the "
@@ -49,15 +50,6 @@ def _domain_message(angle_deg, speed) -> str:
         "grazing, no impact) and the speed be >= 0 (0: no impact); pass throw=False to get the "
         "status invalid_input per row"
     )
-
-
-OBSERVABLES: tuple[str, ...] = (
-    "normal_cor",
-    "tangential_cor",
-    "loss_coefficient",
-    "rebound_spin_rad_s",
-    "rebound_angle_deg",
-)
 
 
 class SphereRebound(eqx.Module):

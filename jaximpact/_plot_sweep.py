@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from ._sphere import OBSERVABLES
 from ._sweep import REGIMES, SweepResult
 
 __all__ = ["REGIME_COLORS", "observables_vs_angle", "regime_map"]
@@ -139,14 +140,7 @@ def observables_vs_angle(
     if x not in res.columns:
         raise ValueError(f"x: no column {x!r}; inputs: {', '.join(res.inputs)}")
     if observables is None:
-        candidates = (
-            "normal_cor",
-            "tangential_cor",
-            "loss_coefficient",
-            "rebound_spin_rad_s",
-            "rebound_angle_deg",
-        )
-        observables = [c for c in candidates if c in res.columns]
+        observables = [c for c in OBSERVABLES if c in res.columns]
         if "normal_cor" not in res.columns:
             observables += [
                 c

@@ -32,6 +32,15 @@ def write(tmp_path, text, name="bad.csv"):
 # ------------------------------------------------------------------------------- built-in data sets
 
 
+def test_the_quantities_are_the_observables():
+    """One tuple: the quantities a data file may hold are what `sphere_rebound` returns by name."""
+    import jaximpact
+    from jaximpact._observables import SphereRebound
+
+    assert QUANTITIES is jaximpact.OBSERVABLES is jaximpact.QUANTITIES
+    assert set(QUANTITIES) <= set(SphereRebound.__dataclass_fields__)
+
+
 def test_datasets_names():
     assert DATASETS == ("kharaz2001", "vinogradov1981", "lavendel1966")
 
