@@ -57,7 +57,7 @@ import numpy as np
 
 from ._data import QUANTITIES, Dataset, DataWarning, SphereSetup, check_values, resolve_dataset
 from ._programs import StoredProgram
-from ._restitution import RULE_KINDS, RULES, AbstractRule, RuleSpec
+from ._restitution import RULE_KINDS, RULES, AbstractRule, RuleSpec, rule_class
 
 if TYPE_CHECKING:
     import optax
@@ -93,22 +93,6 @@ _DEFAULT_COEF_FRACTION = 0.8  # e.g. e = 0.8, eta = 0.6
 _STALL = 30  # the optax stage stops after this many iterations without progress
 
 # ------------------------------------------------------------------------------------ the model
-
-
-def _rule_class(rule) -> type[AbstractRule]:
-    if isinstance(rule, str):
-        try:
-            return RULES[rule.lower()]
-        except KeyError:
-            raise ValueError(f"unknown rule {rule!r}: expected one of {', '.join(RULES)}") from None
-    if isinstance(rule, type) and issubclass(rule, AbstractRule) and rule.name in RULES:
-        return rule
-    if isinstance(rule, AbstractRule):
-        return type(rule)
-    raise ValueError(
-        f"rule must be a rule name ({', '.join(RULES)}) or one of the classes jaximpact.Newton, "
-        f"Poisson, Stronge, Ivanov; got {rule!r}"
-    )
 
 
 def _predict_one(theta, angle, speed, qidx, body, kind, particle):
@@ -243,7 +227,7 @@ def default_coef_bounds(rule) -> tuple[float, float]:
     before the sphere has rebounded (at normal incidence before the end of compression). Pass
     `coef_bounds=(-1, 1)` to search the whole range.
     """
-    cls = _rule_class(rule)
+    cls = rule_class(rule)
     if cls.name == "ivanov":
         return (0.0, 1.0)
     lo, hi = cls.bounds
@@ -827,7 +811,7 @@ def fit(
     doubt warns ([`jaximpact.FitWarning`][]): a non-finite loss or Jacobian, or a parameter the data
     do not depend on (then `converged` is False), or every fitted parameter on a bound.
     """
-    rule_cls = _rule_class(rule)
+    rule_cls = rule_class(rule)
     if isinstance(rule, AbstractRule) and coef is None:
         coef = float(np.asarray(rule.coefficient))
     free = _parse_fit(fit)
@@ -1164,7 +1148,7 @@ def compare_rules(
     )
     fits = []
     for r in rules:
-        cls = _rule_class(r)
+        cls = rule_class(r)
         c = coef
         if c is not None:
             lo, hi = cls.bounds

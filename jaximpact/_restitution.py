@@ -245,10 +245,25 @@ RULES: dict[str, type[AbstractRule]] = {
 }
 
 
+def rule_class(rule: "str | type[AbstractRule] | AbstractRule") -> type[AbstractRule]:
+    """The rule class that `rule` names: a name (`newton`, `poisson`, `stronge`, `ivanov`, any
+    case), one of the four classes, or a rule (its class). The one place a rule name is resolved
+    (`rule_from_name`, `fit`, `compare_rules` and `sweep` call it). Raises `ValueError` otherwise."""
+    if isinstance(rule, str):
+        try:
+            return RULES[rule.lower()]
+        except KeyError:
+            raise ValueError(f"unknown rule {rule!r}: expected one of {', '.join(RULES)}") from None
+    if isinstance(rule, type) and issubclass(rule, AbstractRule) and rule.name in RULES:
+        return rule
+    if isinstance(rule, AbstractRule):
+        return type(rule)
+    raise ValueError(
+        f"rule must be a rule name ({', '.join(RULES)}) or one of the classes jaximpact.Newton, "
+        f"Poisson, Stronge, Ivanov; got {rule!r}"
+    )
+
+
 def rule_from_name(name: str, coefficient: ArrayLike) -> AbstractRule:
     """Build a rule from its name (`newton`, `poisson`, `stronge`, `ivanov`) and coefficient."""
-    try:
-        cls = RULES[name.lower()]
-    except KeyError:
-        raise ValueError(f"unknown rule {name!r}: expected one of {', '.join(RULES)}") from None
-    return cls(coefficient)
+    return rule_class(name)(coefficient)

@@ -71,7 +71,7 @@ import numpy as np
 
 from ._closed_form import safe_norm, turn_rate
 from ._observables import OBSERVABLES, sphere_rebound
-from ._restitution import RULES
+from ._restitution import RULES, AbstractRule, rule_class
 from ._solution import SCALAR_FIELDS, STATUS_NAMES
 from ._solve import solve
 
@@ -577,19 +577,26 @@ def _table_items(table) -> dict:
 def _rule_names(rules) -> tuple[str, ...]:
     if isinstance(rules, str):
         rules = tuple(RULES) if rules.lower() == "all" else (rules,)
+    elif isinstance(rules, (type, AbstractRule)):
+        rules = (rules,)
     try:
-        names = tuple(str(r).lower() for r in rules)
+        rules = tuple(rules)
     except TypeError:
         raise ValueError(
             f"rules must be a rule name, a sequence of names or 'all'; got {rules!r}"
         ) from None
-    if not names:
+    if not rules:
         raise ValueError("rules: give at least one rule (newton, poisson, stronge, ivanov or all)")
-    for r in names:
-        if r not in RULES:
+    for r in rules:
+        if isinstance(r, AbstractRule):
             raise ValueError(
-                f"rules: unknown rule {r!r}; expected one of {', '.join(RULES)} or 'all'"
+                f"rules: {r!r} is a rule with its coefficient; name it ({r.name!r}) and give the "
+                "coefficient as the input coef"
             )
+    try:
+        names = tuple(rule_class(r).name for r in rules)
+    except ValueError as e:
+        raise ValueError(f"rules: {e} (or 'all')") from None
     if len(set(names)) != len(names):
         raise ValueError(f"rules: {names} names a rule twice")
     return names
@@ -1793,7 +1800,7 @@ def sweep(
     *,
     grid: Mapping | None = None,
     table: Any = None,
-    rules: str | Sequence[str] = ("ivanov",),
+    rules: str | type[AbstractRule] | Sequence[str | type[AbstractRule]] = ("ivanov",),
     columns: str | Sequence[str] = "all",
     out: str | os.PathLike | None = None,
     keep: str | Sequence[str] | None = None,
@@ -1820,8 +1827,8 @@ def sweep(
     - `table`: a mapping of input names to equal-length arrays (or a pandas DataFrame): one row each.
         (Vector inputs such as `C`, `(N, 3, 3)`, carry their per-row shape.) Give `grid` or `table`;
         with neither, the constants make one row.
-    - `rules`: a rule name, a sequence of names, or `"all"` (newton, poisson, stronge, ivanov). Each
-        rule sweeps every input row; `coef` is that rule's coefficient (rows outside the rule's
+    - `rules`: a rule name or class, a sequence of them, or `"all"` (newton, poisson, stronge,
+        ivanov). Each rule sweeps every input row; `coef` is that rule's coefficient (rows outside the rule's
         range get the status `coefficient_out_of_range`).
     - `columns`: the output columns to keep: `"all"` (default), `"observables"` (the sphere
         observables, or the coefficients and loss, with `regime`, `energy_gain`, `status`), or a

@@ -324,6 +324,24 @@ def test_no_impact_invalid_input_and_coefficient_range_rows():
     assert bad.status.tolist() == ["coefficient_out_of_range"]
 
 
+def test_rule_names_resolve_as_everywhere_else():
+    """The sweep resolves a rule as `fit` and `rule_from_name` do (one resolver): any case, a
+    class, `all`; an unknown name gets the same message."""
+    from jaximpact import fit, rule_from_name
+
+    assert _sweep._rule_names(("Newton", Ivanov)) == ("newton", "ivanov")
+    assert _sweep._rule_names(Newton) == ("newton",)
+    assert _sweep._rule_names("ALL") == ("newton", "poisson", "stronge", "ivanov")
+    message = "unknown rule 'hertz': expected one of newton, poisson, stronge, ivanov"
+    for call in (
+        lambda: _sweep._rule_names("hertz"),
+        lambda: rule_from_name("hertz", 0.5),
+        lambda: fit("kharaz2001", rule="hertz"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            call()
+
+
 def test_several_rules_are_rule_major(base):
     res = sweep(
         "sphere",
@@ -537,6 +555,8 @@ def test_callable_scene_matches_the_sphere(base):
         (dict(grid={"angle_deg": [1.0]}, angle_deg=2.0), "both as a constant"),
         (dict(grid={"angle_deg": [1.0]}, rules="coulomb"), "unknown rule 'coulomb'"),
         (dict(grid={"angle_deg": [1.0]}, rules=()), "at least one rule"),
+        (dict(grid={"angle_deg": [1.0]}, rules=["newton", "Newton"]), "names a rule twice"),
+        (dict(grid={"angle_deg": [1.0]}, rules=[Ivanov(0.5)]), "give the coefficient as"),
         (dict(grid={"angle_deg": [1.0]}, solve_options={"throw": True}), "throw is always False"),
         (dict(grid={"angle_deg": [1.0]}, columns=["normal_cor", "nope"]), "unknown column 'nope'"),
         (dict(grid={"angle_deg": [1.0]}, keep="all"), "keep= is for a sweep streamed"),
