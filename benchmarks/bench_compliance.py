@@ -19,6 +19,8 @@ import time
 import numpy as np
 from _common import REPO, SPHERE, Mode, bench_jit, log, pick, sphere_inputs
 
+from jaximpact._sphere import solid_sphere_inertia
+
 NAME = "compliance"
 POISSON = 0.25
 
@@ -71,7 +73,7 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
 
     # the scipy loop of the same model, on the contact: C = diag(1/m + R^2/J, 1/m), V- with spin
     reference = _reference()
-    J = 0.4 * m * R * R
+    J = solid_sphere_inertia(m, R)
     C = np.diag([1 / m + R * R / J, 1 / m])
     kappa = float(ji.mindlin_ratio(POISSON))
     a = np.deg2rad(angle)

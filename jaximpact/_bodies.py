@@ -23,6 +23,7 @@ from jax.core import Tracer
 from jaxtyping import Array, ArrayLike, Float
 
 from ._custom_types import Mat, Mat3, Scalar, ScalarLike, Vec, Vec3
+from ._sphere import solid_sphere_inertia
 
 __all__ = [
     "AbstractBody",
@@ -824,7 +825,9 @@ def sphere_on_plane(
             )
         body1 = Particle(mass, velocity)
     else:
-        moment = 0.4 * mass * radius**2 if inertia is None else jnp.asarray(inertia, dtype)
+        moment = (
+            solid_sphere_inertia(mass, radius) if inertia is None else jnp.asarray(inertia, dtype)
+        )
         _check_shape(moment, (), "inertia", "sphere_on_plane")
         _check_positive_scalar(moment, "inertia", "sphere_on_plane")
         body1 = RigidBody(mass, moment * jnp.eye(3, dtype=dtype), velocity, spin)
@@ -973,7 +976,9 @@ def two_spheres(
         radius = jnp.asarray(radius, dtype)
         mass = jnp.asarray(mass, dtype)
         _check_positive_scalar(radius, f"radius{index}", "two_spheres")
-        moment = 0.4 * mass * radius**2 if inertia is None else jnp.asarray(inertia, dtype)
+        moment = (
+            solid_sphere_inertia(mass, radius) if inertia is None else jnp.asarray(inertia, dtype)
+        )
         _check_shape(moment, (), f"inertia{index}", "two_spheres")
         _check_positive_scalar(moment, f"inertia{index}", "two_spheres")
         bodies.append(RigidBody(mass, moment * jnp.eye(3, dtype=dtype), velocity, spin))

@@ -30,7 +30,7 @@ from ._closed_form import safe_div, safe_norm
 from ._restitution import AbstractRule, RuleSpec, _is_concrete, check_numeric
 from ._solution import Solution, Status
 from ._solve import solve
-from ._sphere import OBSERVABLES
+from ._sphere import OBSERVABLES, solid_sphere_inertia
 
 _DOMAIN_MESSAGE = (
     "jaximpact.sphere_rebound: the approach angle angle_deg must lie in [0, 90] degrees from the "
@@ -189,7 +189,7 @@ def sphere_inputs(angle_deg, speed, mass, radius, inertia, spin):
         dtype = jnp.result_type(float)
     m = jnp.asarray(mass, dtype)
     R = jnp.asarray(radius, dtype)
-    J = 0.4 * m * R * R if inertia is None else jnp.asarray(inertia, dtype)
+    J = solid_sphere_inertia(m, R) if inertia is None else jnp.asarray(inertia, dtype)
     if spin is None:
         w = jnp.zeros(3, dtype)
     elif jnp.ndim(spin) == 0:

@@ -74,6 +74,7 @@ from ._observables import OBSERVABLES, sphere_rebound
 from ._restitution import RULES, AbstractRule, rule_class
 from ._solution import SCALAR_FIELDS, STATUS_NAMES
 from ._solve import solve
+from ._sphere import solid_sphere_inertia
 
 __all__ = [
     "REGIMES",
@@ -331,7 +332,7 @@ def _sphere_row(g, *, rule_cls, static, solve_options):
         I = jnp.stack([sol.impulse[0], z, sol.impulse[1]])
         v_plus = jnp.stack([sol.v_plus[0], z, sol.v_plus[1]])
     m, R = g["mass"], g["radius"]
-    J = 0.4 * m * R * R if g.get("inertia") is None else g["inertia"]
+    J = solid_sphere_inertia(m, R) if g.get("inertia") is None else g["inertia"]
     k_t = 1.0 / m if static["particle"] else 1.0 / m + R * R / J
     CI = jnp.stack([k_t * I[0], k_t * I[1], I[2] / m])
     out = {name: getattr(o, name) for name in OBSERVABLES}
