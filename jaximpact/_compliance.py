@@ -95,6 +95,7 @@ from ._closed_form import safe_div, safe_norm, safe_sqrt
 from ._observables import SphereRebound, rebound_observables, sphere_inputs
 from ._restitution import RULE_KINDS, AbstractRule, RuleSpec, Stronge, _is_concrete
 from ._slip_ode import _KeepStepStart, _steppable, polish_event
+from ._solution import enumeration_names
 
 # --------------------------------------------------------------------------------------------------
 # Compliance models
@@ -312,14 +313,8 @@ class CompliantStatus(eqx.Enumeration):
     solver_failed = "a phase's integration failed (diffrax reported an error)"
 
 
-COMPLIANT_STATUS_NAMES: tuple[str, ...] = (
-    "successful",
-    "no_impact",
-    "invalid_input",
-    "max_phases_reached",
-    "max_steps_reached",
-    "solver_failed",
-)
+COMPLIANT_STATUS_NAMES: tuple[str, ...] = enumeration_names(CompliantStatus)
+"""The names of [`jaximpact.CompliantStatus`][], indexed by status code."""
 
 
 class CompliantSolution(eqx.Module):

@@ -43,20 +43,15 @@ class Status(eqx.Enumeration):
     )
 
 
-STATUS_NAMES: tuple[str, ...] = (
-    "successful",
-    "no_impact",
-    "nonfinite_input",
-    "c_not_symmetric",
-    "c_not_positive_definite",
-    "negative_mu",
-    "coefficient_out_of_range",
-    "max_steps_reached",
-    "solver_failed",
-    "still_approaching",
-    "overflow",
-    "invalid_input",
-)
+def enumeration_names(enumeration: type[eqx.Enumeration]) -> tuple[str, ...]:
+    """The item names of an `eqx.Enumeration`, in the order of their integer codes: the class is
+    the one table of its outcomes, and every list of names is read from it."""
+    items = enumeration._name_to_item  # pyright: ignore[reportAttributeAccessIssue]
+    return tuple(sorted(items, key=lambda name: int(items[name]._value)))
+
+
+STATUS_NAMES: tuple[str, ...] = enumeration_names(Status)
+"""The names of [`jaximpact.Status`][], indexed by status code (`STATUS_NAMES[code]`)."""
 
 
 def status_name(code) -> str:

@@ -173,10 +173,16 @@ def test_paths_agree_where_direction_cannot_turn():
 
 
 def test_status_enumeration_messages():
-    assert len(ji.STATUS_NAMES) == len(set(ji.STATUS_NAMES))
+    """`Status` is the one table: the names and the messages are read from it, by code."""
+    assert len(ji.STATUS_NAMES) == len(set(ji.STATUS_NAMES)) == len(ji.Status)
     for i, name in enumerate(ji.STATUS_NAMES):
-        assert ji.status_name(i) == name
-        assert isinstance(ji.status_message(i), str) and ji.status_message(i)
+        item = getattr(ji.Status, name)
+        assert int(item._value) == i  # pyright: ignore
+        assert ji.status_name(i) == ji.status_name(item) == name
+        assert ji.status_message(i) == ji.Status[item] and ji.status_message(i)
+    for i, name in enumerate(ji.COMPLIANT_STATUS_NAMES):
+        assert int(getattr(ji.CompliantStatus, name)._value) == i  # pyright: ignore
+    assert len(ji.COMPLIANT_STATUS_NAMES) == len(ji.CompliantStatus)
 
 
 @pytest.mark.parametrize("name,value", [("rtol", -1e-6), ("rtol", 0.0), ("atol", np.nan)])
