@@ -10,9 +10,8 @@ work as with eager imports.
 
 from typing import TYPE_CHECKING
 
-__version__ = "0.1.0"
-
 if TYPE_CHECKING:  # the same names, for type checkers and editors
+    __version__: str
     from ._bodies import (
         AbstractBody as AbstractBody,
         Contact as Contact,
@@ -185,7 +184,33 @@ _EXPORTS: dict[str, tuple[str, ...]] = {
 _MODULE_OF = {name: module for module, names in _EXPORTS.items() for name in names}
 
 
+def _version() -> str:
+    """The version, written once in `pyproject.toml`: the installed distribution's metadata, or
+    where the package runs from a source tree that is not installed, that tree's `pyproject.toml`;
+    `0+unknown` (a valid version that sorts first) where neither says."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("jaximpact")
+    except PackageNotFoundError:
+        pass
+    import tomllib
+    from pathlib import Path
+
+    try:
+        text = (Path(__file__).resolve().parent.parent / "pyproject.toml").read_text("utf-8")
+        project = tomllib.loads(text)["project"]
+        if project.get("name") == "jaximpact":
+            return str(project["version"])
+    except (OSError, KeyError, TypeError, tomllib.TOMLDecodeError):
+        pass
+    return "0+unknown"
+
+
 def __getattr__(name: str):
+    if name == "__version__":  # read on first use: `import jaximpact` stays cheap
+        globals()[name] = value = _version()
+        return value
     module = _MODULE_OF.get(name)
     if module is None:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
@@ -197,7 +222,7 @@ def __getattr__(name: str):
 
 
 def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_MODULE_OF))
+    return sorted(set(globals()) | set(_MODULE_OF) | {"__version__"})
 
 
 __all__ = sorted(_MODULE_OF)  # pyright: ignore[reportUnsupportedDunderAll]

@@ -108,15 +108,10 @@ def _enable_compilation_cache() -> None:
 
 
 def version() -> str:
-    """The installed distribution's version; the package's own where it is not installed."""
-    from importlib.metadata import PackageNotFoundError, version as _metadata_version
+    """`jaximpact.__version__` (the package metadata's)."""
+    import jaximpact
 
-    try:
-        return _metadata_version("jaximpact")
-    except PackageNotFoundError:
-        from . import __version__
-
-        return __version__
+    return jaximpact.__version__
 
 
 # --------------------------------------------------------------------------------------------------

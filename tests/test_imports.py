@@ -52,3 +52,23 @@ def test_star_import_and_unknown_names():
     assert namespace["solve"] is jaximpact.solve and namespace["Ivanov"] is jaximpact.Ivanov
     with pytest.raises(AttributeError, match="no attribute 'solv'"):
         jaximpact.solv  # noqa: B018
+
+
+def test_version_is_the_package_metadata(monkeypatch, tmp_path):
+    """`__version__` is written once (`pyproject.toml`): read from the installed metadata, or from
+    the source tree's `pyproject.toml` where the package is not installed."""
+    import importlib.metadata
+    import tomllib
+    from pathlib import Path
+
+    assert jaximpact.__version__ == importlib.metadata.version("jaximpact")
+    pyproject = Path(jaximpact.__file__).resolve().parent.parent / "pyproject.toml"
+    written = tomllib.loads(pyproject.read_text("utf-8"))["project"]["version"]
+
+    def not_installed(name):
+        raise importlib.metadata.PackageNotFoundError(name)
+
+    monkeypatch.setattr(importlib.metadata, "version", not_installed)
+    assert jaximpact._version() == written
+    monkeypatch.setattr(jaximpact, "__file__", str(tmp_path / "jaximpact" / "__init__.py"))
+    assert jaximpact._version() == "0+unknown"
