@@ -7,7 +7,6 @@ Subcommands: `paper` (the paper's worked results recomputed), `solve` (one impac
 
 import argparse
 import importlib
-import importlib.util
 import json
 import math
 import os
@@ -16,6 +15,8 @@ import sys
 import warnings
 from pathlib import Path
 from typing import Any
+
+from ._optional import available, missing_message
 
 _SUBCOMMAND_MODULES = ("jaximpact._cli_fit", "jaximpact._cli_sweep")
 
@@ -66,8 +67,8 @@ def check_output_path(flag: str, path: str, formats: tuple[str, ...], *, plot: b
         target.exists() and not os.access(target, os.W_OK)
     ):
         raise CLIError(f"{flag}: {path!r} is not writable: choose another path")
-    if plot and importlib.util.find_spec("matplotlib") is None:
-        raise CLIError(f"{flag} needs matplotlib: pip install 'jaximpact[plot]'")
+    if plot and not available("matplotlib"):
+        raise CLIError(missing_message("matplotlib", flag))
 
 
 # --------------------------------------------------------------------------------------------------

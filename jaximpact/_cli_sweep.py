@@ -5,12 +5,12 @@ requested before JAX starts its backend).
 """
 
 import argparse
-import importlib.util
 import os
 import re
 import sys
 
 from ._cli import PLOT_FORMATS, CLIError, HelpFormatter, _enable_x64, check_output_path
+from ._optional import available, missing_message
 
 _EXAMPLE = "e.g. 0:89:0.5, 30 or 10,20,45"
 
@@ -173,8 +173,8 @@ def _request_devices(n: int) -> None:
 def _check_outputs(args) -> None:
     """Every output path, format and the plotting library, before any work."""
     check_output_path("--out", args.out, (".csv", ".parquet"))
-    if args.out.lower().endswith(".parquet") and importlib.util.find_spec("pyarrow") is None:
-        raise CLIError("--out: writing Parquet needs pyarrow: pip install 'jaximpact[tables]'")
+    if args.out.lower().endswith(".parquet") and not available("pyarrow"):
+        raise CLIError(missing_message("pyarrow", "--out: writing Parquet"))
     for flag, path in (("--plot", args.plot), ("--regime-plot", args.regime_plot)):
         if path is not None:
             check_output_path(flag, path, PLOT_FORMATS, plot=True)

@@ -56,6 +56,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._data import QUANTITIES, Dataset, DataWarning, SphereSetup, check_values, resolve_dataset
+from ._optional import progress_bar
 from ._programs import StoredProgram
 from ._restitution import RULE_KINDS, RULES, AbstractRule, RuleSpec, rule_class
 
@@ -506,26 +507,14 @@ def _fit_program(optimizer):
 
 
 class _Progress:
-    """A tqdm bar when asked for (or, with `progress=None`, when stderr is a terminal)."""
+    """A tqdm bar when asked for (or, with `progress=None`, when stderr is a terminal; see
+    `_optional.progress_bar`)."""
 
     def __init__(self, progress, total, desc):
-        self.bar = None
-        if progress is None:
-            progress = _isatty(sys.stderr) and not os.environ.get("JAXIMPACT_NO_PROGRESS")
-            quiet = True
-        else:
-            quiet = False
-        if not progress:
-            return
-        try:
-            from tqdm.auto import tqdm
-        except ImportError:
-            if quiet:
-                return
-            raise ImportError(
-                "the progress bar needs tqdm: pip install jaximpact[progress]"
-            ) from None
-        self.bar = tqdm(total=total, desc=desc, leave=False, file=sys.stderr)
+        bar = progress_bar(progress)
+        self.bar = (
+            None if bar is None else bar(total=total, desc=desc, leave=False, file=sys.stderr)
+        )
 
     def update(self, n=1):
         if self.bar is not None:
@@ -534,13 +523,6 @@ class _Progress:
     def close(self):
         if self.bar is not None:
             self.bar.close()
-
-
-def _isatty(stream) -> bool:
-    try:
-        return bool(stream.isatty())
-    except (AttributeError, ValueError):
-        return False
 
 
 # -------------------------------------------------------------------------------------- results
@@ -799,7 +781,8 @@ def fit(
     - `starts`: the number of starts (the given start plus the best points of a coarse grid), run
       at once.
     - `max_iter`: optax iterations; `polish_iter`: Levenberg-Marquardt iterations after them.
-    - `progress`: show a progress bar (tqdm); `None` shows one when stderr is a terminal.
+    - `progress`: show a progress bar (tqdm); `None` shows one when stderr is a terminal, unless
+      `JAXIMPACT_NO_PROGRESS=1`.
     - `dtype`: the floating dtype of the model (default JAX's default float: float64 when
       `jax_enable_x64` is on, else float32). float32 fits stop at looser tolerances (about 1e-4).
 

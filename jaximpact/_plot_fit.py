@@ -9,6 +9,8 @@ import os
 
 import numpy as np
 
+from ._optional import require
+
 _LABELS = {
     "normal_cor": "normal COR  -v_n+/v_n-",
     "tangential_cor": "tangential COR  v_t+/v_t-",
@@ -21,12 +23,7 @@ _STYLES = {"newton": "-", "poisson": "--", "stronge": ":", "ivanov": "-"}
 
 
 def _pyplot():
-    try:
-        import matplotlib  # noqa: F401
-        import matplotlib.pyplot as plt
-    except ImportError:
-        raise ImportError("plotting needs matplotlib: pip install jaximpact[plot]") from None
-    return plt
+    return require("matplotlib.pyplot", "plotting")
 
 
 def plot_fit(

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from ._optional import require
 from ._sphere import OBSERVABLES
 from ._sweep import REGIMES, SweepResult
 
@@ -47,14 +48,7 @@ _LABELS = {
 
 
 def _mpl():
-    try:
-        import matplotlib  # noqa: F401
-        from matplotlib.figure import Figure
-    except ImportError:
-        raise ImportError(
-            "matplotlib is needed for jaximpact's plots: pip install jaximpact[plot]"
-        ) from None
-    return Figure
+    return require("matplotlib.figure", "plotting").Figure
 
 
 def _check(result):

@@ -59,7 +59,6 @@ import decimal
 import math
 import os
 import shutil
-import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -71,6 +70,7 @@ import numpy as np
 
 from ._closed_form import safe_norm, turn_rate
 from ._observables import OBSERVABLES, sphere_rebound
+from ._optional import progress_bar, require
 from ._restitution import RULES, AbstractRule, rule_class
 from ._solution import SCALAR_FIELDS, STATUS_NAMES
 from ._solve import solve
@@ -935,7 +935,10 @@ def check_out(path) -> str:
     if os.path.isdir(p):
         raise ValueError(f"out: {os.fspath(path)!r} is a directory; give a file name in it")
     kind = _table_kind(path)
-    _require("pandas" if kind == "csv" else "pyarrow", "tables")
+    if kind == "csv":
+        require("pandas", "writing CSV")
+    else:
+        require("pyarrow", "writing Parquet")
     d = os.path.dirname(p)
     if not os.path.exists(d):
         raise ValueError(f"out: the directory {d!r} does not exist; create it first")
@@ -946,21 +949,9 @@ def check_out(path) -> str:
     return kind
 
 
-def _require(module: str, extra: str):
-    import importlib
-
-    try:
-        return importlib.import_module(module)
-    except ImportError:
-        raise ImportError(
-            f"{module} is needed for this; install it with `pip install jaximpact[{extra}]` "
-            f"(or `pip install {module}`)"
-        ) from None
-
-
 def _frame_dict(columns: dict, categories: dict) -> dict:
     """Columns ready for pandas: categoricals as `pandas.Categorical`."""
-    pd = _require("pandas", "tables")
+    pd = require("pandas", "a pandas table")
     out = {}
     for k, v in columns.items():
         if k in categories:
@@ -971,7 +962,7 @@ def _frame_dict(columns: dict, categories: dict) -> dict:
 
 
 def _arrow_table(columns: dict, categories: dict):
-    pa = _require("pyarrow", "tables")
+    pa = require("pyarrow", "writing Parquet")
     arrays, names = [], []
     for k, v in columns.items():
         if k in categories:
@@ -997,11 +988,11 @@ class _FileSink:
 
     def write(self, columns: dict):
         if self.kind == "csv":
-            pd = _require("pandas", "tables")
+            pd = require("pandas", "writing CSV")
             df = pd.DataFrame(_frame_dict(columns, self.categories))
             df.to_csv(self.path, mode="w" if self.first else "a", header=self.first, index=False)
         else:
-            pq = _require("pyarrow.parquet", "tables")
+            pq = require("pyarrow.parquet", "writing Parquet")
             table = _arrow_table(columns, self.categories)
             if self.writer is None:
                 self.writer = pq.ParquetWriter(self.path, table.schema)
@@ -1209,7 +1200,7 @@ class SweepResult:
     # -- tables -------------------------------------------------------------------------------------
     def to_pandas(self):
         """A `pandas.DataFrame` (rule, status and regime as categoricals)."""
-        pd = _require("pandas", "tables")
+        pd = require("pandas", "to_pandas")
         return pd.DataFrame(_frame_dict(self._raw_dict(), self._categories))
 
     def to_csv(self, path, **kwargs) -> None:
@@ -1219,7 +1210,7 @@ class SweepResult:
 
     def to_parquet(self, path, **kwargs) -> None:
         """Write the table as Parquet (via pyarrow; categoricals dictionary-encoded)."""
-        pq = _require("pyarrow.parquet", "tables")
+        pq = require("pyarrow.parquet", "writing Parquet")
         pq.write_table(_arrow_table(self._raw_dict(), self._categories), str(path), **kwargs)
 
 
@@ -1305,18 +1296,9 @@ def _next_pow2(n: int) -> int:
 
 
 def _want_progress(progress, n_chunks):
-    if progress is False or (progress is None and n_chunks <= 1):
+    if progress is None and n_chunks <= 1:
         return None
-    # Decide before importing: `tqdm.auto` warns (TqdmWarning) in a Jupyter kernel without widgets.
-    if progress is None and not (hasattr(sys.stderr, "isatty") and sys.stderr.isatty()):
-        return None
-    try:
-        from tqdm.auto import tqdm
-    except ImportError:
-        if progress:
-            _require("tqdm", "progress")
-        return None
-    return tqdm
+    return progress_bar(progress)
 
 
 @dataclasses.dataclass
@@ -1849,7 +1831,7 @@ def sweep(
     - `devices`: None (every device: all local ones, or every process's in a multi-process run),
         an int `N` (the first `N` local devices), or a list of devices.
     - `progress`: a progress bar over chunks (tqdm): None shows it for a multi-chunk sweep on a
-        terminal, True always, False never.
+        terminal unless `JAXIMPACT_NO_PROGRESS=1`, True always, False never.
     - `dtype`: the floating dtype (default JAX's default float: float64 under `jax_enable_x64`).
     - `solve_options`: passed to [`jaximpact.solve`][] (`rtol`, `atol`, `solver`, `max_steps`,
         `stick_tol`, `path`, `adjoint`); `throw` is always False.

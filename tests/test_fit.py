@@ -462,7 +462,9 @@ def test_plot_fit_of_one_result_and_without_matplotlib(tmp_path, monkeypatch):
     plot_fit(r, path)
     assert path.read_text().lstrip().startswith("<?xml")
     monkeypatch.setitem(__import__("sys").modules, "matplotlib", None)
-    with pytest.raises(ImportError, match=r"pip install jaximpact\[plot\]"):
+    with pytest.raises(
+        ImportError, match=r"plotting needs matplotlib: pip install 'jaximpact\[plot\]'"
+    ):
         plot_fit(r)
 
 

@@ -621,7 +621,9 @@ def test_output_path_is_checked_before_any_work(tmp_path, monkeypatch, out, matc
 def test_parquet_without_pyarrow_is_refused_before_any_work(tmp_path, monkeypatch):
     _no_compile(monkeypatch)
     monkeypatch.setitem(sys.modules, "pyarrow", None)
-    with pytest.raises(ImportError, match=r"pyarrow is needed.*jaximpact\[tables\]"):
+    with pytest.raises(
+        ImportError, match=r"writing Parquet needs pyarrow: pip install 'jaximpact\[tables\]'"
+    ):
         sweep("sphere", grid={"angle_deg": [1.0]}, mu=0.1, coef=0.5, out=tmp_path / "s.parquet")
 
 
@@ -746,7 +748,9 @@ def test_observable_columns_and_streaming(base, big, tmp_path):
 
 def test_missing_pandas_message(base, monkeypatch):
     monkeypatch.setitem(sys.modules, "pandas", None)
-    with pytest.raises(ImportError, match=r"pip install jaximpact\[tables\]"):
+    with pytest.raises(
+        ImportError, match=r"to_pandas needs pandas: pip install 'jaximpact\[tables\]'"
+    ):
         base.to_pandas()
 
 
@@ -780,7 +784,9 @@ def test_plots(base, tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="not an input"):
         regime_map(base, "angle_deg", "normal_cor")
     monkeypatch.setitem(sys.modules, "matplotlib", None)
-    with pytest.raises(ImportError, match=r"pip install jaximpact\[plot\]"):
+    with pytest.raises(
+        ImportError, match=r"plotting needs matplotlib: pip install 'jaximpact\[plot\]'"
+    ):
         observables_vs_angle(base)
 
 
