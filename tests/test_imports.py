@@ -37,6 +37,13 @@ def test_a_name_imports_only_its_module():
     assert "diffrax" not in loaded
 
 
+def test_the_shared_facts_import_no_heavy_dependency():
+    """The observable names and the version are read without JAX (the data loader and the
+    command line's parser use them)."""
+    loaded = _modules_after("import jaximpact; jaximpact.OBSERVABLES; jaximpact.__version__")
+    assert not loaded & set(HEAVY) and "numpy" not in loaded
+
+
 @pytest.mark.parametrize("name", sorted(jaximpact._MODULE_OF))
 def test_every_public_name_resolves_to_its_module(name):
     import importlib
