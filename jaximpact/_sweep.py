@@ -69,12 +69,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._closed_form import safe_norm, turn_rate
-from ._observables import OBSERVABLES, sphere_rebound
+from ._observables import sphere_rebound
 from ._optional import progress_bar, require
 from ._restitution import RULES, AbstractRule, rule_class
 from ._solution import SCALAR_FIELDS, STATUS_NAMES
 from ._solve import solve
-from ._sphere import solid_sphere_inertia
+from ._sphere import OBSERVABLES, solid_sphere_inertia
 
 __all__ = [
     "REGIMES",
