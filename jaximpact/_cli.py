@@ -18,6 +18,10 @@ from typing import Any
 
 from ._optional import available, missing_message
 
+# The rule names, for the parser: `_restitution.RULES` imports JAX, which the parser must not
+# (tests/test_cli.py holds the two equal).
+RULE_NAMES: tuple[str, ...] = ("newton", "poisson", "stronge", "ivanov")
+
 _SUBCOMMAND_MODULES = ("jaximpact._cli_fit", "jaximpact._cli_sweep")
 
 
@@ -449,7 +453,7 @@ def _cmd_solve(args) -> int:
     coef = _number(coef, coef_name, coef_where)
     if not isinstance(rule, str):
         raise CLIError(
-            f"{in_file}rule: expected newton, poisson, stronge or ivanov, got {json.dumps(rule)}"
+            f"{in_file}rule: expected one of {', '.join(RULE_NAMES)}, got {json.dumps(rule)}"
         )
     if path not in ("auto", "closed_form", "ode", "angle"):
         raise CLIError(
@@ -531,7 +535,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--mu", type=float, help="friction coefficient")
     s.add_argument(
         "--rule",
-        choices=["newton", "poisson", "stronge", "ivanov"],
+        choices=RULE_NAMES,
         help="the restitution rule (default: newton)",
     )
     s.add_argument("--coef", type=float, help="the rule's coefficient")

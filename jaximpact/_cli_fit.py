@@ -9,9 +9,16 @@ import json
 import math
 from typing import Any
 
-from ._cli import PLOT_FORMATS, CLIError, HelpFormatter, _enable_x64, check_output_path
+from ._cli import (
+    PLOT_FORMATS,
+    RULE_NAMES,
+    CLIError,
+    HelpFormatter,
+    _enable_x64,
+    check_output_path,
+)
 
-_RULE_CHOICES = ("newton", "poisson", "stronge", "ivanov", "all")
+_RULE_CHOICES = (*RULE_NAMES, "all")
 
 
 def add_parser(subparsers) -> None:

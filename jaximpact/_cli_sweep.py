@@ -9,7 +9,7 @@ import os
 import re
 import sys
 
-from ._cli import PLOT_FORMATS, CLIError, HelpFormatter, _enable_x64, check_output_path
+from ._cli import PLOT_FORMATS, RULE_NAMES, CLIError, HelpFormatter, _enable_x64, check_output_path
 from ._optional import available, missing_message
 
 _EXAMPLE = "e.g. 0:89:0.5, 30 or 10,20,45"
@@ -62,7 +62,7 @@ def add_parser(subparsers) -> None:
     p.add_argument(
         "--rule",
         default="ivanov",
-        help="newton, poisson, stronge, ivanov, a comma-separated list, or all (default ivanov)",
+        help=f"{', '.join(RULE_NAMES)}, a comma-separated list, or all (default ivanov)",
     )
     p.add_argument("--radius", type=float, default=None, help="sphere radius, m (default 1)")
     p.add_argument("--mass", type=float, default=None, help="mass, kg (default 1)")

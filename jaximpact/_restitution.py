@@ -229,20 +229,20 @@ class RuleSpec(NamedTuple):
     k: Float[Array, ""]
 
 
-RULE_KINDS: dict[str, int] = {"newton": 0, "poisson": 1, "stronge": 2, "ivanov": 3}
-
-
-def rule_spec(rule: "AbstractRule", dtype=None) -> RuleSpec:
-    k = jnp.asarray(rule.coefficient, dtype)
-    return RuleSpec(jnp.asarray(RULE_KINDS[rule.name], jnp.int32), k)
-
-
 RULES: dict[str, type[AbstractRule]] = {
     "newton": Newton,
     "poisson": Poisson,
     "stronge": Stronge,
     "ivanov": Ivanov,
 }
+
+# A rule's kind is its place in RULES (stable: tables and mixed batches store it).
+RULE_KINDS: dict[str, int] = {name: kind for kind, name in enumerate(RULES)}
+
+
+def rule_spec(rule: "AbstractRule", dtype=None) -> RuleSpec:
+    k = jnp.asarray(rule.coefficient, dtype)
+    return RuleSpec(jnp.asarray(RULE_KINDS[rule.name], jnp.int32), k)
 
 
 def rule_class(rule: "str | type[AbstractRule] | AbstractRule") -> type[AbstractRule]:

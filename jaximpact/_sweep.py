@@ -587,7 +587,7 @@ def _rule_names(rules) -> tuple[str, ...]:
             f"rules must be a rule name, a sequence of names or 'all'; got {rules!r}"
         ) from None
     if not rules:
-        raise ValueError("rules: give at least one rule (newton, poisson, stronge, ivanov or all)")
+        raise ValueError(f"rules: give at least one rule ({', '.join(RULES)} or all)")
     for r in rules:
         if isinstance(r, AbstractRule):
             raise ValueError(

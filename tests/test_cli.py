@@ -9,6 +9,16 @@ import pytest
 from jaximpact._cli import main
 
 
+def test_the_parsers_rule_names_are_the_rules():
+    """The parser keeps its own copy of the rule names (the rules import JAX); it is theirs."""
+    from jaximpact._cli import RULE_NAMES
+    from jaximpact._restitution import RULE_KINDS, RULES
+
+    assert RULE_NAMES == tuple(RULES) == tuple(RULE_KINDS)
+    assert [RULES[n].name for n in RULE_NAMES] == list(RULE_NAMES)
+    assert list(RULE_KINDS.values()) == [0, 1, 2, 3]  # stored codes: never renumbered
+
+
 def test_paper_prints_the_worked_results(capsys):
     assert main(["paper"]) == 0
     out = capsys.readouterr().out
