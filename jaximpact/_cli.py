@@ -7,7 +7,6 @@ Subcommands: `paper` (the paper's worked results recomputed), `solve` (one impac
 
 import argparse
 import importlib
-import importlib.util
 import json
 import math
 import os
@@ -16,6 +15,12 @@ import sys
 import warnings
 from pathlib import Path
 from typing import Any
+
+from ._optional import available, missing_message
+
+# The rule names, for the parser: `_restitution.RULES` imports JAX, which the parser must not
+# (tests/test_cli.py holds the two equal).
+RULE_NAMES: tuple[str, ...] = ("newton", "poisson", "stronge", "ivanov")
 
 _SUBCOMMAND_MODULES = ("jaximpact._cli_fit", "jaximpact._cli_sweep")
 
@@ -66,8 +71,8 @@ def check_output_path(flag: str, path: str, formats: tuple[str, ...], *, plot: b
         target.exists() and not os.access(target, os.W_OK)
     ):
         raise CLIError(f"{flag}: {path!r} is not writable: choose another path")
-    if plot and importlib.util.find_spec("matplotlib") is None:
-        raise CLIError(f"{flag} needs matplotlib: pip install 'jaximpact[plot]'")
+    if plot and not available("matplotlib"):
+        raise CLIError(missing_message("matplotlib", flag))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -108,15 +113,10 @@ def _enable_compilation_cache() -> None:
 
 
 def version() -> str:
-    """The installed distribution's version; the package's own where it is not installed."""
-    from importlib.metadata import PackageNotFoundError, version as _metadata_version
+    """`jaximpact.__version__` (the package metadata's)."""
+    import jaximpact
 
-    try:
-        return _metadata_version("jaximpact")
-    except PackageNotFoundError:
-        from . import __version__
-
-        return __version__
+    return jaximpact.__version__
 
 
 # --------------------------------------------------------------------------------------------------
@@ -453,7 +453,7 @@ def _cmd_solve(args) -> int:
     coef = _number(coef, coef_name, coef_where)
     if not isinstance(rule, str):
         raise CLIError(
-            f"{in_file}rule: expected newton, poisson, stronge or ivanov, got {json.dumps(rule)}"
+            f"{in_file}rule: expected one of {', '.join(RULE_NAMES)}, got {json.dumps(rule)}"
         )
     if path not in ("auto", "closed_form", "ode", "angle"):
         raise CLIError(
@@ -535,7 +535,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--mu", type=float, help="friction coefficient")
     s.add_argument(
         "--rule",
-        choices=["newton", "poisson", "stronge", "ivanov"],
+        choices=RULE_NAMES,
         help="the restitution rule (default: newton)",
     )
     s.add_argument("--coef", type=float, help="the rule's coefficient")

@@ -56,8 +56,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._data import QUANTITIES, Dataset, DataWarning, SphereSetup, check_values, resolve_dataset
+from ._optional import progress_bar
 from ._programs import StoredProgram
-from ._restitution import RULE_KINDS, RULES, AbstractRule, RuleSpec
+from ._restitution import RULE_KINDS, RULES, AbstractRule, RuleSpec, rule_class
 
 if TYPE_CHECKING:
     import optax
@@ -93,22 +94,6 @@ _DEFAULT_COEF_FRACTION = 0.8  # e.g. e = 0.8, eta = 0.6
 _STALL = 30  # the optax stage stops after this many iterations without progress
 
 # ------------------------------------------------------------------------------------ the model
-
-
-def _rule_class(rule) -> type[AbstractRule]:
-    if isinstance(rule, str):
-        try:
-            return RULES[rule.lower()]
-        except KeyError:
-            raise ValueError(f"unknown rule {rule!r}: expected one of {', '.join(RULES)}") from None
-    if isinstance(rule, type) and issubclass(rule, AbstractRule) and rule.name in RULES:
-        return rule
-    if isinstance(rule, AbstractRule):
-        return type(rule)
-    raise ValueError(
-        f"rule must be a rule name ({', '.join(RULES)}) or one of the classes jaximpact.Newton, "
-        f"Poisson, Stronge, Ivanov; got {rule!r}"
-    )
 
 
 def _predict_one(theta, angle, speed, qidx, body, kind, particle):
@@ -243,7 +228,7 @@ def default_coef_bounds(rule) -> tuple[float, float]:
     before the sphere has rebounded (at normal incidence before the end of compression). Pass
     `coef_bounds=(-1, 1)` to search the whole range.
     """
-    cls = _rule_class(rule)
+    cls = rule_class(rule)
     if cls.name == "ivanov":
         return (0.0, 1.0)
     lo, hi = cls.bounds
@@ -522,26 +507,14 @@ def _fit_program(optimizer):
 
 
 class _Progress:
-    """A tqdm bar when asked for (or, with `progress=None`, when stderr is a terminal)."""
+    """A tqdm bar when asked for (or, with `progress=None`, when stderr is a terminal; see
+    `_optional.progress_bar`)."""
 
     def __init__(self, progress, total, desc):
-        self.bar = None
-        if progress is None:
-            progress = _isatty(sys.stderr) and not os.environ.get("JAXIMPACT_NO_PROGRESS")
-            quiet = True
-        else:
-            quiet = False
-        if not progress:
-            return
-        try:
-            from tqdm.auto import tqdm
-        except ImportError:
-            if quiet:
-                return
-            raise ImportError(
-                "the progress bar needs tqdm: pip install jaximpact[progress]"
-            ) from None
-        self.bar = tqdm(total=total, desc=desc, leave=False, file=sys.stderr)
+        bar = progress_bar(progress)
+        self.bar = (
+            None if bar is None else bar(total=total, desc=desc, leave=False, file=sys.stderr)
+        )
 
     def update(self, n=1):
         if self.bar is not None:
@@ -550,13 +523,6 @@ class _Progress:
     def close(self):
         if self.bar is not None:
             self.bar.close()
-
-
-def _isatty(stream) -> bool:
-    try:
-        return bool(stream.isatty())
-    except (AttributeError, ValueError):
-        return False
 
 
 # -------------------------------------------------------------------------------------- results
@@ -815,7 +781,8 @@ def fit(
     - `starts`: the number of starts (the given start plus the best points of a coarse grid), run
       at once.
     - `max_iter`: optax iterations; `polish_iter`: Levenberg-Marquardt iterations after them.
-    - `progress`: show a progress bar (tqdm); `None` shows one when stderr is a terminal.
+    - `progress`: show a progress bar (tqdm); `None` shows one when stderr is a terminal, unless
+      `JAXIMPACT_NO_PROGRESS=1`.
     - `dtype`: the floating dtype of the model (default JAX's default float: float64 when
       `jax_enable_x64` is on, else float32). float32 fits stop at looser tolerances (about 1e-4).
 
@@ -827,7 +794,7 @@ def fit(
     doubt warns ([`jaximpact.FitWarning`][]): a non-finite loss or Jacobian, or a parameter the data
     do not depend on (then `converged` is False), or every fitted parameter on a bound.
     """
-    rule_cls = _rule_class(rule)
+    rule_cls = rule_class(rule)
     if isinstance(rule, AbstractRule) and coef is None:
         coef = float(np.asarray(rule.coefficient))
     free = _parse_fit(fit)
@@ -1164,7 +1131,7 @@ def compare_rules(
     )
     fits = []
     for r in rules:
-        cls = _rule_class(r)
+        cls = rule_class(r)
         c = coef
         if c is not None:
             lo, hi = cls.bounds

@@ -13,6 +13,8 @@ from typing import Any
 
 import numpy as np
 
+from ._optional import require
+from ._sphere import OBSERVABLES
 from ._sweep import REGIMES, SweepResult
 
 __all__ = ["REGIME_COLORS", "observables_vs_angle", "regime_map"]
@@ -46,14 +48,7 @@ _LABELS = {
 
 
 def _mpl():
-    try:
-        import matplotlib  # noqa: F401
-        from matplotlib.figure import Figure
-    except ImportError:
-        raise ImportError(
-            "matplotlib is needed for jaximpact's plots: pip install jaximpact[plot]"
-        ) from None
-    return Figure
+    return require("matplotlib.figure", "plotting").Figure
 
 
 def _check(result):
@@ -139,14 +134,7 @@ def observables_vs_angle(
     if x not in res.columns:
         raise ValueError(f"x: no column {x!r}; inputs: {', '.join(res.inputs)}")
     if observables is None:
-        candidates = (
-            "normal_cor",
-            "tangential_cor",
-            "loss_coefficient",
-            "rebound_spin_rad_s",
-            "rebound_angle_deg",
-        )
-        observables = [c for c in candidates if c in res.columns]
+        observables = [c for c in OBSERVABLES if c in res.columns]
         if "normal_cor" not in res.columns:
             observables += [
                 c

@@ -59,7 +59,6 @@ import decimal
 import math
 import os
 import shutil
-import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -70,10 +69,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._closed_form import safe_norm, turn_rate
-from ._observables import OBSERVABLES, sphere_rebound
-from ._restitution import RULES
+from ._observables import sphere_rebound
+from ._optional import progress_bar, require
+from ._restitution import RULES, AbstractRule, rule_class
 from ._solution import SCALAR_FIELDS, STATUS_NAMES
 from ._solve import solve
+from ._sphere import OBSERVABLES, solid_sphere_inertia
 
 __all__ = [
     "REGIMES",
@@ -331,7 +332,7 @@ def _sphere_row(g, *, rule_cls, static, solve_options):
         I = jnp.stack([sol.impulse[0], z, sol.impulse[1]])
         v_plus = jnp.stack([sol.v_plus[0], z, sol.v_plus[1]])
     m, R = g["mass"], g["radius"]
-    J = 0.4 * m * R * R if g.get("inertia") is None else g["inertia"]
+    J = solid_sphere_inertia(m, R) if g.get("inertia") is None else g["inertia"]
     k_t = 1.0 / m if static["particle"] else 1.0 / m + R * R / J
     CI = jnp.stack([k_t * I[0], k_t * I[1], I[2] / m])
     out = {name: getattr(o, name) for name in OBSERVABLES}
@@ -577,19 +578,26 @@ def _table_items(table) -> dict:
 def _rule_names(rules) -> tuple[str, ...]:
     if isinstance(rules, str):
         rules = tuple(RULES) if rules.lower() == "all" else (rules,)
+    elif isinstance(rules, (type, AbstractRule)):
+        rules = (rules,)
     try:
-        names = tuple(str(r).lower() for r in rules)
+        rules = tuple(rules)
     except TypeError:
         raise ValueError(
             f"rules must be a rule name, a sequence of names or 'all'; got {rules!r}"
         ) from None
-    if not names:
-        raise ValueError("rules: give at least one rule (newton, poisson, stronge, ivanov or all)")
-    for r in names:
-        if r not in RULES:
+    if not rules:
+        raise ValueError(f"rules: give at least one rule ({', '.join(RULES)} or all)")
+    for r in rules:
+        if isinstance(r, AbstractRule):
             raise ValueError(
-                f"rules: unknown rule {r!r}; expected one of {', '.join(RULES)} or 'all'"
+                f"rules: {r!r} is a rule with its coefficient; name it ({r.name!r}) and give the "
+                "coefficient as the input coef"
             )
+    try:
+        names = tuple(rule_class(r).name for r in rules)
+    except ValueError as e:
+        raise ValueError(f"rules: {e} (or 'all')") from None
     if len(set(names)) != len(names):
         raise ValueError(f"rules: {names} names a rule twice")
     return names
@@ -927,7 +935,10 @@ def check_out(path) -> str:
     if os.path.isdir(p):
         raise ValueError(f"out: {os.fspath(path)!r} is a directory; give a file name in it")
     kind = _table_kind(path)
-    _require("pandas" if kind == "csv" else "pyarrow", "tables")
+    if kind == "csv":
+        require("pandas", "writing CSV")
+    else:
+        require("pyarrow", "writing Parquet")
     d = os.path.dirname(p)
     if not os.path.exists(d):
         raise ValueError(f"out: the directory {d!r} does not exist; create it first")
@@ -938,21 +949,9 @@ def check_out(path) -> str:
     return kind
 
 
-def _require(module: str, extra: str):
-    import importlib
-
-    try:
-        return importlib.import_module(module)
-    except ImportError:
-        raise ImportError(
-            f"{module} is needed for this; install it with `pip install jaximpact[{extra}]` "
-            f"(or `pip install {module}`)"
-        ) from None
-
-
 def _frame_dict(columns: dict, categories: dict) -> dict:
     """Columns ready for pandas: categoricals as `pandas.Categorical`."""
-    pd = _require("pandas", "tables")
+    pd = require("pandas", "a pandas table")
     out = {}
     for k, v in columns.items():
         if k in categories:
@@ -963,7 +962,7 @@ def _frame_dict(columns: dict, categories: dict) -> dict:
 
 
 def _arrow_table(columns: dict, categories: dict):
-    pa = _require("pyarrow", "tables")
+    pa = require("pyarrow", "writing Parquet")
     arrays, names = [], []
     for k, v in columns.items():
         if k in categories:
@@ -989,11 +988,11 @@ class _FileSink:
 
     def write(self, columns: dict):
         if self.kind == "csv":
-            pd = _require("pandas", "tables")
+            pd = require("pandas", "writing CSV")
             df = pd.DataFrame(_frame_dict(columns, self.categories))
             df.to_csv(self.path, mode="w" if self.first else "a", header=self.first, index=False)
         else:
-            pq = _require("pyarrow.parquet", "tables")
+            pq = require("pyarrow.parquet", "writing Parquet")
             table = _arrow_table(columns, self.categories)
             if self.writer is None:
                 self.writer = pq.ParquetWriter(self.path, table.schema)
@@ -1201,7 +1200,7 @@ class SweepResult:
     # -- tables -------------------------------------------------------------------------------------
     def to_pandas(self):
         """A `pandas.DataFrame` (rule, status and regime as categoricals)."""
-        pd = _require("pandas", "tables")
+        pd = require("pandas", "to_pandas")
         return pd.DataFrame(_frame_dict(self._raw_dict(), self._categories))
 
     def to_csv(self, path, **kwargs) -> None:
@@ -1211,7 +1210,7 @@ class SweepResult:
 
     def to_parquet(self, path, **kwargs) -> None:
         """Write the table as Parquet (via pyarrow; categoricals dictionary-encoded)."""
-        pq = _require("pyarrow.parquet", "tables")
+        pq = require("pyarrow.parquet", "writing Parquet")
         pq.write_table(_arrow_table(self._raw_dict(), self._categories), str(path), **kwargs)
 
 
@@ -1297,18 +1296,9 @@ def _next_pow2(n: int) -> int:
 
 
 def _want_progress(progress, n_chunks):
-    if progress is False or (progress is None and n_chunks <= 1):
+    if progress is None and n_chunks <= 1:
         return None
-    # Decide before importing: `tqdm.auto` warns (TqdmWarning) in a Jupyter kernel without widgets.
-    if progress is None and not (hasattr(sys.stderr, "isatty") and sys.stderr.isatty()):
-        return None
-    try:
-        from tqdm.auto import tqdm
-    except ImportError:
-        if progress:
-            _require("tqdm", "progress")
-        return None
-    return tqdm
+    return progress_bar(progress)
 
 
 @dataclasses.dataclass
@@ -1793,7 +1783,7 @@ def sweep(
     *,
     grid: Mapping | None = None,
     table: Any = None,
-    rules: str | Sequence[str] = ("ivanov",),
+    rules: str | type[AbstractRule] | Sequence[str | type[AbstractRule]] = ("ivanov",),
     columns: str | Sequence[str] = "all",
     out: str | os.PathLike | None = None,
     keep: str | Sequence[str] | None = None,
@@ -1820,8 +1810,8 @@ def sweep(
     - `table`: a mapping of input names to equal-length arrays (or a pandas DataFrame): one row each.
         (Vector inputs such as `C`, `(N, 3, 3)`, carry their per-row shape.) Give `grid` or `table`;
         with neither, the constants make one row.
-    - `rules`: a rule name, a sequence of names, or `"all"` (newton, poisson, stronge, ivanov). Each
-        rule sweeps every input row; `coef` is that rule's coefficient (rows outside the rule's
+    - `rules`: a rule name or class, a sequence of them, or `"all"` (newton, poisson, stronge,
+        ivanov). Each rule sweeps every input row; `coef` is that rule's coefficient (rows outside the rule's
         range get the status `coefficient_out_of_range`).
     - `columns`: the output columns to keep: `"all"` (default), `"observables"` (the sphere
         observables, or the coefficients and loss, with `regime`, `energy_gain`, `status`), or a
@@ -1841,7 +1831,7 @@ def sweep(
     - `devices`: None (every device: all local ones, or every process's in a multi-process run),
         an int `N` (the first `N` local devices), or a list of devices.
     - `progress`: a progress bar over chunks (tqdm): None shows it for a multi-chunk sweep on a
-        terminal, True always, False never.
+        terminal unless `JAXIMPACT_NO_PROGRESS=1`, True always, False never.
     - `dtype`: the floating dtype (default JAX's default float: float64 under `jax_enable_x64`).
     - `solve_options`: passed to [`jaximpact.solve`][] (`rtol`, `atol`, `solver`, `max_steps`,
         `stick_tol`, `path`, `adjoint`); `throw` is always False.

@@ -37,6 +37,13 @@ def test_a_name_imports_only_its_module():
     assert "diffrax" not in loaded
 
 
+def test_the_shared_facts_import_no_heavy_dependency():
+    """The observable names and the version are read without JAX (the data loader and the
+    command line's parser use them)."""
+    loaded = _modules_after("import jaximpact; jaximpact.OBSERVABLES; jaximpact.__version__")
+    assert not loaded & set(HEAVY) and "numpy" not in loaded
+
+
 @pytest.mark.parametrize("name", sorted(jaximpact._MODULE_OF))
 def test_every_public_name_resolves_to_its_module(name):
     import importlib
@@ -52,3 +59,23 @@ def test_star_import_and_unknown_names():
     assert namespace["solve"] is jaximpact.solve and namespace["Ivanov"] is jaximpact.Ivanov
     with pytest.raises(AttributeError, match="no attribute 'solv'"):
         jaximpact.solv  # noqa: B018
+
+
+def test_version_is_the_package_metadata(monkeypatch, tmp_path):
+    """`__version__` is written once (`pyproject.toml`): read from the installed metadata, or from
+    the source tree's `pyproject.toml` where the package is not installed."""
+    import importlib.metadata
+    import tomllib
+    from pathlib import Path
+
+    assert jaximpact.__version__ == importlib.metadata.version("jaximpact")
+    pyproject = Path(jaximpact.__file__).resolve().parent.parent / "pyproject.toml"
+    written = tomllib.loads(pyproject.read_text("utf-8"))["project"]["version"]
+
+    def not_installed(name):
+        raise importlib.metadata.PackageNotFoundError(name)
+
+    monkeypatch.setattr(importlib.metadata, "version", not_installed)
+    assert jaximpact._version() == written
+    monkeypatch.setattr(jaximpact, "__file__", str(tmp_path / "jaximpact" / "__init__.py"))
+    assert jaximpact._version() == "0+unknown"

@@ -324,6 +324,24 @@ def test_no_impact_invalid_input_and_coefficient_range_rows():
     assert bad.status.tolist() == ["coefficient_out_of_range"]
 
 
+def test_rule_names_resolve_as_everywhere_else():
+    """The sweep resolves a rule as `fit` and `rule_from_name` do (one resolver): any case, a
+    class, `all`; an unknown name gets the same message."""
+    from jaximpact import fit, rule_from_name
+
+    assert _sweep._rule_names(("Newton", Ivanov)) == ("newton", "ivanov")
+    assert _sweep._rule_names(Newton) == ("newton",)
+    assert _sweep._rule_names("ALL") == ("newton", "poisson", "stronge", "ivanov")
+    message = "unknown rule 'hertz': expected one of newton, poisson, stronge, ivanov"
+    for call in (
+        lambda: _sweep._rule_names("hertz"),
+        lambda: rule_from_name("hertz", 0.5),
+        lambda: fit("kharaz2001", rule="hertz"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            call()
+
+
 def test_several_rules_are_rule_major(base):
     res = sweep(
         "sphere",
@@ -537,6 +555,8 @@ def test_callable_scene_matches_the_sphere(base):
         (dict(grid={"angle_deg": [1.0]}, angle_deg=2.0), "both as a constant"),
         (dict(grid={"angle_deg": [1.0]}, rules="coulomb"), "unknown rule 'coulomb'"),
         (dict(grid={"angle_deg": [1.0]}, rules=()), "at least one rule"),
+        (dict(grid={"angle_deg": [1.0]}, rules=["newton", "Newton"]), "names a rule twice"),
+        (dict(grid={"angle_deg": [1.0]}, rules=[Ivanov(0.5)]), "give the coefficient as"),
         (dict(grid={"angle_deg": [1.0]}, solve_options={"throw": True}), "throw is always False"),
         (dict(grid={"angle_deg": [1.0]}, columns=["normal_cor", "nope"]), "unknown column 'nope'"),
         (dict(grid={"angle_deg": [1.0]}, keep="all"), "keep= is for a sweep streamed"),
@@ -601,7 +621,9 @@ def test_output_path_is_checked_before_any_work(tmp_path, monkeypatch, out, matc
 def test_parquet_without_pyarrow_is_refused_before_any_work(tmp_path, monkeypatch):
     _no_compile(monkeypatch)
     monkeypatch.setitem(sys.modules, "pyarrow", None)
-    with pytest.raises(ImportError, match=r"pyarrow is needed.*jaximpact\[tables\]"):
+    with pytest.raises(
+        ImportError, match=r"writing Parquet needs pyarrow: pip install 'jaximpact\[tables\]'"
+    ):
         sweep("sphere", grid={"angle_deg": [1.0]}, mu=0.1, coef=0.5, out=tmp_path / "s.parquet")
 
 
@@ -726,7 +748,9 @@ def test_observable_columns_and_streaming(base, big, tmp_path):
 
 def test_missing_pandas_message(base, monkeypatch):
     monkeypatch.setitem(sys.modules, "pandas", None)
-    with pytest.raises(ImportError, match=r"pip install jaximpact\[tables\]"):
+    with pytest.raises(
+        ImportError, match=r"to_pandas needs pandas: pip install 'jaximpact\[tables\]'"
+    ):
         base.to_pandas()
 
 
@@ -760,7 +784,9 @@ def test_plots(base, tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="not an input"):
         regime_map(base, "angle_deg", "normal_cor")
     monkeypatch.setitem(sys.modules, "matplotlib", None)
-    with pytest.raises(ImportError, match=r"pip install jaximpact\[plot\]"):
+    with pytest.raises(
+        ImportError, match=r"plotting needs matplotlib: pip install 'jaximpact\[plot\]'"
+    ):
         observables_vs_angle(base)
 
 
