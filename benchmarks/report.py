@@ -1687,7 +1687,7 @@ def _why(R, T) -> str:
                     f"- **Gradients, {kind}.** "
                     + "; ".join(f"{k}: {r:.2f}x the forward" for k, r in bad)
                     + (
-                        ". Forward mode through diffrax needs `ForwardMode()` as the adjoint; reverse mode stores "
+                        ". Forward mode through diffrax runs with `ForwardMode()` as the adjoint (`solve` picks it under `jax.jacfwd`); reverse mode stores "
                         "checkpoints of every step of every slip-phase solve (`RecursiveCheckpointAdjoint`) and "
                         "differentiates the event root finds."
                         if kind == "ode"
