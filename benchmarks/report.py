@@ -485,6 +485,11 @@ def targets(R: dict) -> list[dict]:
     return T
 
 
+def _verdict(ok: bool, by: float, digits: int) -> str:
+    """A target's last column: "met", or by what factor it was missed."""
+    return "met" if ok else f"missed by {by:.{digits}f}x"
+
+
 def _slip_angle_targets(sa: dict, add):
     """Issue 11's targets, measured on the loop-free slip-angle path (`bench_slip_angle.py`)."""
     s, r, g, a = sa["series"], sa["ratios"], sa["gradient_ratios"], sa["accuracy"]
@@ -496,7 +501,7 @@ def _slip_angle_targets(sa: dict, add):
         f"{sp:.0f}x" + (f" ({cpu:.0f}x in CPU time)" if cpu else ""),
         ">= 100x",
         sp >= 100,
-        "met" if sp >= 100 else f"missed by {100 / sp:.1f}x",
+        _verdict(sp >= 100, 100 / sp, 1),
     )
     # the issue's "about 100 k impacts/s here": the ratio alone rewards a slow scipy loop (on a
     # loaded machine the Python loop slows far more than the compiled batch)
@@ -507,7 +512,7 @@ def _slip_angle_targets(sa: dict, add):
         _rate(rate) + (f" ({_rate(rate_cpu)} per CPU second)" if rate_cpu else ""),
         "100 k/s",
         rate >= 1e5,
-        "met" if rate >= 1e5 else f"missed by {1e5 / rate:.0f}x",
+        _verdict(rate >= 1e5, 1e5 / rate, 0),
     )
     e = a["max_rel_err_f64_unflagged"]
     add(
@@ -515,7 +520,7 @@ def _slip_angle_targets(sa: dict, add):
         _fmt(e),
         "<= 1e-08",
         e <= 1e-8,
-        "met" if e <= 1e-8 else f"missed by {e / 1e-8:.1f}x",
+        _verdict(e <= 1e-8, e / 1e-8, 1),
     )
     for key, label, goal in (
         (f"angle_float64_{big}", "forward batch program", 10.0),
@@ -530,7 +535,7 @@ def _slip_angle_targets(sa: dict, add):
                 f"{c:.1f} s" + (f" ({cc:.1f} s CPU)" if cc is not None else ""),
                 f"<= {goal:g} s",
                 c <= goal,
-                "met" if c <= goal else f"missed by {c / goal:.1f}x",
+                _verdict(c <= goal, c / goal, 1),
             )
     cr = r["cost_per_impact_big_over_small"]
     add(
@@ -538,7 +543,7 @@ def _slip_angle_targets(sa: dict, add):
         f"{cr:.2f}",
         "<= 1.5",
         cr <= 1.5,
-        "met" if cr <= 1.5 else f"missed by {cr / 1.5:.2f}x",
+        _verdict(cr <= 1.5, cr / 1.5, 2),
     )
     for key, label, goal in (
         ("reverse_over_forward", "reverse mode", 4.0),
@@ -550,7 +555,7 @@ def _slip_angle_targets(sa: dict, add):
             f"{x:.2f}",
             f"<= {goal:g}",
             x <= goal,
-            "met" if x <= goal else f"missed by {x / goal:.2f}x",
+            _verdict(x <= goal, x / goal, 2),
         )
     f32 = r["f32_over_f64"]
     add(
@@ -558,7 +563,7 @@ def _slip_angle_targets(sa: dict, add):
         f"{f32:.2f}",
         ">= 1.5",
         f32 >= 1.5,
-        "met" if f32 >= 1.5 else f"missed by {1.5 / f32:.2f}x",
+        _verdict(f32 >= 1.5, 1.5 / f32, 2),
     )
 
 
