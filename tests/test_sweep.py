@@ -193,9 +193,9 @@ def test_grid_on_the_devices_matches_the_host(big, tmp_path, monkeypatch, fmt):
         pd.testing.assert_frame_equal(a.to_pandas(), b.to_pandas(), check_exact=True)
 
 
-def test_grid_on_the_devices_feeds_the_ode_rows(monkeypatch):
-    """A 3-D grid computed on the devices: the closed-form program returns the rows' inputs, and
-    the rows that can turn go to the ODE program with them (a cheap fake that returns `mu`)."""
+def _fake_ode_rows(monkeypatch, extra=None):
+    """Replace the sweep's ODE row (and its compiled-kernel cache key) by a cheap one that marks the
+    rows it receives: the outputs' structure, zeros, `num_steps = -7`, plus `extra(x)`'s columns."""
     import jaximpact._sweep as sw
 
     real_row = sw._Plan.row
@@ -210,7 +210,8 @@ def test_grid_on_the_devices_feeds_the_ode_rows(monkeypatch):
             spec.pop("_needs_ode")
             out = {k: jnp.zeros(v.shape, v.dtype) for k, v in spec.items()}
             out["num_steps"] = jnp.asarray(-7, spec["num_steps"].dtype)
-            out["p_end"] = x["mu"] + 1000.0
+            if extra is not None:
+                out.update(extra(x))
             return out
 
         return marked
@@ -222,6 +223,14 @@ def test_grid_on_the_devices_feeds_the_ode_rows(monkeypatch):
         "kernel_key",
         lambda self, r, mode: None if mode == "ode" else real_key(self, r, mode),
     )
+
+
+def test_grid_on_the_devices_feeds_the_ode_rows(monkeypatch):
+    """A 3-D grid computed on the devices: the closed-form program returns the rows' inputs, and
+    the rows that can turn go to the ODE program with them (a cheap fake that returns `mu`)."""
+    import jaximpact._sweep as sw
+
+    _fake_ode_rows(monkeypatch, lambda x: {"p_end": x["mu"] + 1000.0})
     monkeypatch.setattr(sw, "_GRID_ON_DEVICE", True)
     C = np.array([[2.0, 0.3, 0.2], [0.3, 1.5, 0.1], [0.2, 0.1, 1.0]])
     mus = np.linspace(0.0, 0.9, 10)
@@ -436,32 +445,9 @@ def _generic_table(n=40, seed=3):
 def test_3d_sweep_sends_only_turning_rows_to_the_ode(monkeypatch):
     """The plumbing, without compiling diffrax: the ODE kernel is replaced by one that marks the
     rows it receives; they must be exactly the rows that can turn, and land back in place."""
-    import jaximpact._sweep as sw
 
     table = _generic_table()
-    real_row = sw._Plan.row
-
-    def fake_row(self, rule_name, mode="cf"):
-        f = real_row(self, rule_name, "cf")
-        if mode == "cf":
-            return f
-
-        def marked(x, c):  # cheap: the outputs' structure, zeros, num_steps = -7
-            spec = jax.eval_shape(f, x, c)
-            spec.pop("_needs_ode")
-            out = {k: jnp.zeros(v.shape, v.dtype) for k, v in spec.items()}
-            out["num_steps"] = jnp.asarray(-7, spec["num_steps"].dtype)
-            return out
-
-        return marked
-
-    monkeypatch.setattr(sw._Plan, "row", fake_row)
-    real_key = sw._Plan.kernel_key
-    monkeypatch.setattr(
-        sw._Plan,
-        "kernel_key",
-        lambda self, r, mode: None if mode == "ode" else real_key(self, r, mode),
-    )
+    _fake_ode_rows(monkeypatch)
     res = sweep("generic", table=table, coef=0.6, rules="newton")
     turning = np.arange(40) >= 20
     np.testing.assert_array_equal(res["num_steps"] == -7, turning)
