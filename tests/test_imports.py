@@ -53,6 +53,17 @@ def test_every_public_name_resolves_to_its_module(name):
     assert name in dir(jaximpact) and name in jaximpact.__all__
 
 
+def test_the_export_table_lists_each_modules_all():
+    """The lazy export table repeats the `__all__` of the modules that have one (it cannot read
+    them without importing the modules): the two must not drift apart."""
+    import importlib
+
+    for module_name, names in jaximpact._EXPORTS.items():
+        module = importlib.import_module(module_name, "jaximpact")
+        if hasattr(module, "__all__"):
+            assert sorted(module.__all__) == sorted(names), module_name
+
+
 def test_star_import_and_unknown_names():
     namespace: dict = {}
     exec("from jaximpact import *", namespace)
