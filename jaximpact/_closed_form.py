@@ -33,7 +33,17 @@ from jaxtyping import Array, Bool
 
 from ._custom_types import Mat, Scalar, TanMat, TanVec, Vec
 from ._restitution import RuleSpec, _is_concrete
-from ._safe_math import matvec, pack, recip, safe_div, safe_norm, safe_recip, safe_sqrt, vdot
+from ._safe_math import (
+    matvec,
+    pack,
+    recip,
+    row_flags,
+    safe_div,
+    safe_norm,
+    safe_recip,
+    safe_sqrt,
+    vdot,
+)
 
 
 def unit_normal(dim: int, dtype) -> Vec:
@@ -602,23 +612,53 @@ def _end_lin(kind: int, K, c, cnn, vt, vn, mu, k, dK, dc, dcnn, dvt, dvn, dmu, d
 _HAND_DERIVED = (0, 1)
 
 
+def hand_derived(rule: RuleSpec, dim: int) -> bool:
+    """Whether `_end_impulse` gives this rule's planar end impulse (a kind known when tracing)."""
+    return (
+        dim == 2
+        and _is_concrete(rule.kind)
+        and jnp.ndim(rule.kind) == 0
+        and int(rule.kind) in _HAND_DERIVED
+    )
+
+
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
-def _end_impulse(kind: int, K, c, cnn, vt, vn, mu, k):
+def _end_impulse(kind: int, K, c, cnn, vt, vn, mu, k, code):
     """The planar end impulse `(I_t, I_n)` under Newton's or Poisson's rule (the value of
-    `closed_form_path`), differentiated by `_end_lin` in one loop."""
-    return _end_lin(kind, K, c, cnn, vt, vn, mu, k, *([_Lin({})] * 7))[0]
+    `closed_form_path`), differentiated by `_end_lin` in one loop; and the row's flags `code`
+    (`_safe_math.row_code`) passed through.
+
+    In a derivative program the flags are computed in that loop and stored with the Jacobian, and
+    every derivative of the row reads them from there (`cut_where(..., stored=True)`): otherwise
+    the validation is a loop of its own (issue 12). The tangents of a row that is not solved are
+    cut to zero, so that no cotangent meets a NaN partial (the data are used as given)."""
+    It, In = _end_lin(kind, K, c, cnn, vt, vn, mu, k, *([_Lin({})] * 7))[0]
+    return It, In, code
 
 
 def _end_impulse_jvp(kind, primals, tangents):
     zero = jax.custom_derivatives.SymbolicZero
+    primals, code = primals[:7], primals[7]
+    tangents = tangents[:7]
     live = [i for i, t in enumerate(tangents) if not isinstance(t, zero)]
     forms = [_Lin({i: jnp.ones_like(primals[i])}) if i in live else _Lin({}) for i in range(7)]
     (It, In), (dIt, dIn) = _end_lin(kind, *primals, *forms)
     cols_t = [dIt.coef.get(i) for i in live]
     cols_n = [dIn.coef.get(i) for i in live]
     stored = [a for a in cols_t + cols_n if a is not None]
-    flat = pack(It, In, *stored)
-    It, In, rest = flat[0], flat[1], list(flat[2:])
+    flat = pack(It, In, code, *stored)
+    It, In, code = flat[0], flat[1], flat[2]
+    # A row that is not solved has its inputs' tangents cut (`cut_where`'s guard): its partials
+    # may be NaN (the data are used as given), and so may the cotangent that reaches it in reverse
+    # mode (through `C I` in `V+`); the transposed select drops both. Cut where the tangents are
+    # combined, with the flags from memory: a select in the main loop would give every entry of `C`
+    # more consumers than XLA's CPU backend fuses (it then writes them to memory first).
+    inv, at_rest = row_flags(code)
+    cut = inv | at_rest
+    rest = list(flat[3:])
+    tangents = [
+        t if isinstance(t, zero) else jnp.where(cut, jnp.zeros_like(t), t) for t in tangents
+    ]
 
     def combine(cols):
         out = None
@@ -631,7 +671,7 @@ def _end_impulse_jvp(kind, primals, tangents):
 
     dIt = combine(cols_t)
     dIn = combine(cols_n)
-    return (It, In), (dIt, dIn)
+    return (It, In, code), (dIt, dIn, jnp.zeros_like(code))
 
 
 _end_impulse.defjvp(_end_impulse_jvp, symbolic_zeros=True)
@@ -641,23 +681,25 @@ def _stacked(pt: Point) -> Point:
     return Point(jnp.stack(pt.I), pt.W, pt.E)
 
 
-def closed_form_path(C: Mat, v: Vec, mu: Scalar, rule: RuleSpec, entries=None) -> Path:
+def closed_form_path(C: Mat, v: Vec, mu: Scalar, rule: RuleSpec, end_impulse=None) -> Path:
     """The exact path of a contact whose slip direction does not turn (module docstring).
 
-    `entries`, for a planar `C`: its entries `(C_tt, C_tn, C_nn)` as the same values computed apart
-    from `C` (read by the hand-differentiated end impulse; `solve`)."""
+    `end_impulse`, for a planar `C` under a rule `hand_derived` gives: the end impulse `(I_t, I_n)`
+    as `_end_impulse` computed it (`solve`, which also takes the row's flags from it)."""
     if C.shape[0] == 2:
         ph1, ph2, can_stick = planar_phases(C, v, mu)
         I1 = _first_of_components(ph1, find_compression_end(ph1), ph2, find_compression_end(ph2))
         I0 = _first_of_components(ph1, find_min_energy(ph1), ph2, find_min_energy(ph2))
         f1 = find_end(ph1, rule, v, I1, I0)
         end = _first_of_components(ph1, f1, ph2, find_end(ph2, rule, v, I1, I0))
-        if _is_concrete(rule.kind) and jnp.ndim(rule.kind) == 0 and int(rule.kind) in _HAND_DERIVED:
+        if hand_derived(rule, 2):
             # Newton's or Poisson's rule known when tracing: the end impulse with its hand-written
             # derivative (the same value; `_end_impulse`)
-            Ctt, Ctn, Cnn = (C[0, 0], C[0, 1], C[1, 1]) if entries is None else entries
-            args = (Ctt, Ctn, Cnn, v[0], v[1], mu, rule.k)
-            end = end._replace(I=_end_impulse(int(rule.kind), *args))
+            if end_impulse is None:
+                code = jnp.zeros((), C.dtype)
+                args = (C[0, 0], C[0, 1], C[1, 1], v[0], v[1], mu, rule.k, code)
+                end_impulse = _end_impulse(int(rule.kind), *args)[:2]
+            end = end._replace(I=tuple(end_impulse))
         return Path(_stacked(I1), _stacked(I0), _stacked(end), ph1.length, can_stick)
     ph1, ph2, can_stick = closed_form_phases(C, v, mu)
     I1 = first_of(ph1, find_compression_end(ph1), ph2, find_compression_end(ph2))

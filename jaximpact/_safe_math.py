@@ -5,6 +5,8 @@ value, a row's validation stored once for every derivative loop (`cut_where`, `m
 which makes XLA's CPU backend compute several outputs in one loop.
 """
 
+import functools
+
 import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
@@ -119,44 +121,57 @@ def _stored(x):
     return _pack_impl(x)[0]
 
 
-def _row_flags(invalid: Bool[Array, ""], no_impact: Bool[Array, ""], dtype):
-    """`(invalid, no_impact)` recomputed from one stored number per row, for derivative programs.
+def row_code(invalid: Bool[Array, ""], no_impact: Bool[Array, ""], dtype) -> Scalar:
+    """A row's flags as one number: 2 for invalid input, 1 for no impact, 0 for a row to solve."""
+    return jnp.where(invalid, 2.0, jnp.where(no_impact, 1.0, 0.0)).astype(dtype)
 
-    The predicates depend on every input (the validation): a derivative program needs them in each
-    of its loops (a tangent or cotangent is cut where a row is not solved), and XLA's CPU backend
-    would recompute the whole validation in every one. Stored once, each loop reads a number."""
-    code = _stored(jnp.where(invalid, 2.0, jnp.where(no_impact, 1.0, 0.0)).astype(dtype))
+
+def row_flags(code: Scalar) -> tuple[Bool[Array, ""], Bool[Array, ""]]:
+    """`(invalid, no_impact)` from `row_code`'s number."""
     return code > 1.5, (code > 0.5) & (code < 1.5)
 
 
-@jax.custom_jvp
-def cut_where(x: Array, invalid: Bool[Array, ""], no_impact: Bool[Array, ""]) -> Array:
+def _flags_in_memory(code: Scalar, stored: bool):
+    """The flags of a derivative program's row, decoded from a number in memory.
+
+    The flags depend on every input (the validation): a derivative program needs them in each of
+    its loops (a tangent or cotangent is cut where a row is not solved), and XLA's CPU backend
+    would recompute the whole validation in every one. Read from one number per row, each loop
+    decodes it. `stored`: the number is already an output of the program's main loop (the end
+    impulse's, `_closed_form._end_impulse`); otherwise it is stored here, by a loop of its own."""
+    return row_flags(code if stored else _stored(code))
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(2,))
+def cut_where(x: Array, code: Scalar, stored: bool = False) -> Array:
     """`x`, with the derivative cut (a zero tangent, hence a zero cotangent) on a row that is not
-    solved (`invalid | no_impact`)."""
+    solved (`row_code` nonzero)."""
     return x
 
 
 @cut_where.defjvp
-def _cut_where_jvp(primals, tangents):
-    x, invalid, no_impact = primals
+def _cut_where_jvp(stored, primals, tangents):
+    x, code = primals
     dx = tangents[0]
-    inv, rest = _row_flags(invalid, no_impact, dx.dtype)
+    inv, rest = _flags_in_memory(code, stored)
     return x, jnp.where(inv | rest, jnp.zeros_like(dx), dx)
 
 
-@jax.custom_jvp
-def masked(x: Array, at_rest: Array, invalid: Bool[Array, ""], no_impact: Bool[Array, ""]) -> Array:
-    """An output of a row: NaN if its input is invalid, `at_rest` if it is no impact, else `x`."""
-    return jnp.where(invalid, jnp.asarray(jnp.nan, x.dtype), jnp.where(no_impact, at_rest, x))
+@functools.partial(jax.custom_jvp, nondiff_argnums=(3,))
+def masked(x: Array, at_rest: Array, code: Scalar, stored: bool = False) -> Array:
+    """An output of a row: NaN if its input is invalid, `at_rest` if it is no impact, else `x`
+    (`row_code`'s number `code`)."""
+    inv, rest = row_flags(code)
+    return jnp.where(inv, jnp.asarray(jnp.nan, x.dtype), jnp.where(rest, at_rest, x))
 
 
 @masked.defjvp
-def _masked_jvp(primals, tangents):
-    x, at_rest, invalid, no_impact = primals
+def _masked_jvp(stored, primals, tangents):
+    x, at_rest, code = primals
     dx, drest = tangents[0], tangents[1]
-    inv, rest = _row_flags(invalid, no_impact, dx.dtype)
+    inv, rest = _flags_in_memory(code, stored)
     zero = jnp.zeros_like(dx)
-    # The value from the stored flags too: a derivative program reads it in its tangent loops (a
+    # The value from the flags in memory too: a derivative program reads it in its tangent loops (a
     # loss's derivative multiplies the tangent by the value), which would otherwise redo the
     # validation for every element of every tangent (issue 12).
     value = jnp.where(inv, jnp.asarray(jnp.nan, x.dtype), jnp.where(rest, at_rest, x))

@@ -11,7 +11,14 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from ._closed_form import Path, closed_form_path, frictionless_path, turn_rate
+from ._closed_form import (
+    Path,
+    _end_impulse,
+    closed_form_path,
+    frictionless_path,
+    hand_derived,
+    turn_rate,
+)
 from ._options import _KVAERNO5, METHODS, Method, SolveOptions, options_from
 from ._restitution import (
     RULE_KINDS,
@@ -21,7 +28,18 @@ from ._restitution import (
     check_numeric,
     rule_spec,
 )
-from ._safe_math import cut_where, masked, matvec, safe_div, safe_norm, safe_sqrt, stack, vdot
+from ._safe_math import (
+    cut_where,
+    masked,
+    matvec,
+    row_code,
+    row_flags,
+    safe_div,
+    safe_norm,
+    safe_sqrt,
+    stack,
+    vdot,
+)
 from ._slip_angle import AngleOptions, angle_path
 from ._slip_ode import OdeOptions, ode_path
 from ._solution import Coefficients, Solution, Status
@@ -412,7 +430,9 @@ def _solve_rows(C, v, muv, spec, lo, hi, rtol, opts, opts_stiff, path, stiff_mod
     no_impact = (~invalid) & (v[-1] >= 0)
     bad = invalid | no_impact
 
-    entries = None
+    flags = row_code(invalid, no_impact, dtype)
+    stored = False  # whether `flags` is an output of a derivative program's main loop
+    end_impulse = None
     if stand_in:
         # Rows that are not solved get safe stand-in data, so that nothing they compute (values or
         # gradients) is NaN and no while loop of a vmapped batch is kept running by them.
@@ -432,24 +452,29 @@ def _solve_rows(C, v, muv, spec, lo, hi, rtol, opts, opts_stiff, path, stiff_mod
         # (forward mode), and the guard here gives its inputs a zero cotangent (reverse mode), so a
         # NaN partial inside never meets a nonzero factor. `cut_where` is `x` as a value, so the
         # forward program does not change; its derivative (and the mask's, `masked`) reads the row's
-        # flags from one stored number rather than redoing the validation in every loop.
+        # flags from memory rather than redoing the validation in every loop.
+        if C.shape[0] == 2 and muv is not None and hand_derived(spec, 2):
+            # The end impulse with its hand-written derivative, on the data as given (it cuts its
+            # own Jacobian on a bad row), from `C`'s own components: under `vmap` an array computed
+            # from `C` and then sliced three ways is written to memory ahead of a derivative
+            # program's loop (XLA's CPU backend counts each slice's uses as duplicated code),
+            # whereas these fuse into it. Its loop also stores the row's flags, which every other
+            # derivative of the row then reads: no loop of the program redoes the validation.
+            entries = tuple(sym_entry(C, i, j) for i, j in ((0, 0), (0, 1), (1, 1)))
+            *end_impulse, flags = _end_impulse(int(spec.kind), *entries, v[0], v[1], muv, k, flags)
+            stored = True
+
         def guard(x):
-            return cut_where(x, invalid, no_impact)
+            return cut_where(x, flags, stored)
 
         Cw = guard(0.5 * (C + C.T))
         vw = guard(v)
         muw = None if muv is None else guard(muv)
         kw = guard(k)
-        if C.shape[0] == 2:
-            # The entries of `Cw` the planar closed form reads, the same arithmetic on `C`'s own
-            # components: under `vmap` an array computed from `C` and then sliced three ways is
-            # written to memory ahead of a derivative program's loop (XLA's CPU backend counts each
-            # slice's uses as duplicated code), whereas these fuse into it.
-            entries = tuple(guard(sym_entry(C, i, j)) for i, j in ((0, 0), (0, 1), (1, 1)))
     rw = spec._replace(k=kw)
 
     path_, steps, failed, used_ode = _solve_path(
-        Cw, vw, muw, rw, opts, path, opts_stiff, stiff_mode, entries
+        Cw, vw, muw, rw, opts, path, opts_stiff, stiff_mode, end_impulse
     )
     sol = _assemble(Cw, vw, muw, path_, steps, used_ode)
 
@@ -483,7 +508,7 @@ def _solve_rows(C, v, muv, spec, lo, hi, rtol, opts, opts_stiff, path, stiff_mod
             ),
         ),
     )
-    sol = _mask(sol, C.astype(dtype), v, invalid, no_impact)
+    sol = _mask(sol, v, flags, stored)
     status = jnp.asarray(status, jnp.asarray(Status.successful._value).dtype)  # pyright: ignore
     return eqx.tree_at(lambda s: s.status._value, sol, status)  # pyright: ignore
 
@@ -508,13 +533,13 @@ def _finite_result(sol: Solution):
     return ok
 
 
-def _solve_path(C, v, mu, rule, opts, choice, opts_stiff, stiff_mode, entries=None):
+def _solve_path(C, v, mu, rule, opts, choice, opts_stiff, stiff_mode, end_impulse=None):
     dim = C.shape[0]
     zero = jnp.zeros((), jnp.int32)
     if mu is None:
         return frictionless_path(C, v, rule), zero, zero, jnp.asarray(False)
     if choice == "closed_form" or (dim == 2 and choice != "ode"):
-        return closed_form_path(C, v, mu, rule, entries), zero, zero, jnp.asarray(False)
+        return closed_form_path(C, v, mu, rule, end_impulse), zero, zero, jnp.asarray(False)
     vscale = safe_norm(v)
     slip0 = safe_norm(v[:-1])
     can_integrate = (slip0 > opts.stick_tol * vscale) & (mu > 0)
@@ -651,24 +676,25 @@ def _assemble(C, v, mu, path: Path, steps, used_ode) -> Solution:
     )
 
 
-def _mask(sol: Solution, C, v, invalid, no_impact) -> Solution:
-    """Invalid rows: every value NaN. No impact: the identity."""
+def _mask(sol: Solution, v, code, stored: bool) -> Solution:
+    """Invalid rows: every value NaN. No impact: the identity. (`code`: the row's flags,
+    `row_code`; `stored`: as `cut_where`'s.)"""
     dtype = sol.energy_change.dtype
     nan = jnp.asarray(jnp.nan, dtype)
     zero = jnp.zeros((), dtype)
+    invalid, no_impact = row_flags(code)
+    bad = invalid | no_impact
 
     def scalar(x, at_rest):
         # the derivative of the select reads the row's flags from memory (`masked`)
         return masked(
-            x, jnp.broadcast_to(jnp.asarray(at_rest, dtype), jnp.shape(x)), invalid, no_impact
+            x, jnp.broadcast_to(jnp.asarray(at_rest, x.dtype), jnp.shape(x)), code, stored
         )
 
     dim = sol.impulse.shape[0]
     impulse = stack(*(scalar(sol.impulse[i], zero) for i in range(dim)))
     v_plus = jnp.stack([scalar(sol.v_plus[i], v[i]) for i in range(dim)])
-    coeffs = jax.tree_util.tree_map(
-        lambda x: jnp.where(invalid | no_impact, nan, x), sol.coefficients
-    )
+    coeffs = jax.tree_util.tree_map(lambda x: scalar(x, nan), sol.coefficients)
     return Solution(
         impulse=impulse,
         v_plus=v_plus,
@@ -678,11 +704,11 @@ def _mask(sol: Solution, C, v, invalid, no_impact) -> Solution:
         p_compression=scalar(sol.p_compression, zero),
         p_min_energy=scalar(sol.p_min_energy, zero),
         p_end=scalar(sol.p_end, zero),
-        p_stick=jnp.where(invalid | no_impact, nan, sol.p_stick),
-        stuck=sol.stuck & ~(invalid | no_impact),
-        reversed=sol.reversed & ~(invalid | no_impact),
+        p_stick=scalar(sol.p_stick, nan),
+        stuck=sol.stuck & ~bad,
+        reversed=sol.reversed & ~bad,
         coefficients=coeffs,
         status=sol.status,
         num_steps=sol.num_steps,
-        used_ode=sol.used_ode & ~(invalid | no_impact),
+        used_ode=sol.used_ode & ~bad,
     )

@@ -215,7 +215,8 @@ def test_end_impulse_derivative_is_the_generic_one(kind):
         return jnp.stack(_end_lin(kind, *x, *([_Lin({})] * 7))[0])
 
     def custom(*x):
-        return jnp.stack(_end_impulse(kind, *x))
+        # a row to solve (flags 0): the Jacobian is not cut
+        return jnp.stack(_end_impulse(kind, *x, jnp.zeros((), x[0].dtype))[:2])
 
     def jacobians(x):
         args = tuple(x)
