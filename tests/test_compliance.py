@@ -242,10 +242,13 @@ def test_gross_sliding_is_the_rigid_result(exponent):
         assert np.all(np.asarray(sol.status._value) == 0)
         assert np.all(np.asarray(sol.num_transitions) == 0)
         assert not np.any(np.asarray(sol.start_stick))
-        C3, v3 = embed(np.broadcast_to(CC, (N, 2, 2)), v)
-        rigid = rigid_batched()(jnp.asarray(C3), jnp.asarray(v3), mu, jnp.asarray(eta))
+        # the rigid planar closed form (a program of its own that compiles in about a second; the
+        # 3-D rigid solve of the embedded contact, which could integrate, took two minutes)
+        rigid = rigid_batched()(
+            jnp.asarray(np.broadcast_to(CC, (N, 2, 2))), jnp.asarray(v), mu, jnp.asarray(eta)
+        )
         np.testing.assert_allclose(
-            np.asarray(sol.impulse), np.asarray(rigid.impulse)[:, ::2], rtol=0, atol=100 * RTOL64
+            np.asarray(sol.impulse), np.asarray(rigid.impulse), rtol=0, atol=100 * RTOL64
         )
 
 

@@ -20,8 +20,10 @@ is finite and equals one of the one-sided derivatives; no gradient is NaN, inclu
 
 Cost. The batched derivatives run eagerly around `solve`'s compiled function: each transformation
 (jvp, vjp, plain values) of each contact dimension and rule class is compiled once (a rule class is
-static in `solve`, so that only its own end is built). Every call uses
-the same batch size (`ROWS`) so that nothing is compiled twice. Finite differences reuse the forward
+static in `solve`, so that only its own end is built), except on the integrated 3-D path, whose
+programs are the costliest: there every rule is one batch with the rule's kind as data
+(`RuleSpec`), one forward-mode and one reverse-mode program in all. Every call uses
+the same batch size (`ROWS`, `ROWS_3D`, `ROWS_3D_RULES`) so that nothing is compiled twice. Finite differences reuse the forward
 call: the nominal case and its stencil points are rows of one batch, and the values come back as
 the auxiliary output of `jax.jacfwd`.
 """
@@ -32,7 +34,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaximpact import Ivanov, Newton, Poisson, Stronge, solve, sphere_rebound
+from jaximpact import Ivanov, Newton, Poisson, RuleSpec, Stronge, solve, sphere_rebound
+from jaximpact._restitution import RULE_KINDS
 from jaximpact._solution import SCALAR_FIELDS, STATUS_NAMES
 
 jax.config.update("jax_enable_x64", True)
@@ -46,6 +49,9 @@ ROWS = (
     480  # every batched planar call has this many rows (padded): each transformation compiles once
 )
 ROWS_3D = 192  # the same for the integrated 3-D path (8 cases x 23 stencil rows)
+# The integrated path's forward-mode checks take every rule in one batch, the rule's kind as data
+# (`RuleSpec`): one compiled program instead of one per rule class.
+ROWS_3D_RULES = len(RULES) * ROWS_3D
 # The integrated path: Tsit5 compiles faster than the float64 default (Dopri8); the gradient code is
 # the same. The stiff solver is not built (these contacts are well conditioned).
 ODE_OPTIONS = dict(solver=dfx.Tsit5(), stiff_solver=None)
@@ -90,38 +96,50 @@ def flags(sol):
 
 
 def contact_fn(rule_cls, dim, **options):
-    def f(theta):
+    """`f(theta)` (the rule class `rule_cls`), or with `rule_cls=None` `f(theta, kind)`: the rule as
+    data (`RuleSpec`), so that one program serves every rule."""
+
+    def f(theta, *kind):
         mu, k, v, C = unpack(theta, dim)
-        sol = solve(C, v, mu=mu, rule=rule_cls(k), throw=False, **options)
+        rule = rule_cls(k) if rule_cls is not None else RuleSpec(kind[0], k)
+        sol = solve(C, v, mu=mu, rule=rule, throw=False, **options)
         return flat_outputs(sol), flags(sol)
 
     return f
 
 
-def pad_rows(X):
-    X = np.asarray(X, float)
+def pad_rows(X, rows=None):
+    X = np.asarray(X)
     n = len(X)
-    rows = ROWS if X.shape[1] == 7 else ROWS_3D
+    if rows is None:
+        rows = ROWS if X.shape[1] == 7 else ROWS_3D
     assert n <= rows, n
     return jnp.asarray(np.concatenate([X, np.repeat(X[-1:], rows - n, axis=0)])), n
 
 
-def forward(f, X):
-    """`jax.jacfwd` of f at every row of X, with f's value and flags (one eager batched call)."""
-    Xp, n = pad_rows(X)
+def forward(f, X, kinds=None):
+    """`jax.jacfwd` of f at every row of X, with f's value and flags (one eager batched call);
+    `kinds`: each row's rule kind (for `contact_fn(None, ...)`)."""
+    rows = None if kinds is None else ROWS_3D_RULES
+    Xp, n = pad_rows(np.asarray(X, float), rows)
+    extra = (
+        () if kinds is None else (pad_rows(np.asarray(kinds, np.int32)[:, None], rows)[0][:, 0],)
+    )
 
-    def g(theta):
-        out, fl = f(theta)
+    def g(theta, *kind):
+        out, fl = f(theta, *kind)
         return out, (out, fl)
 
-    J, (values, fl) = jax.vmap(jax.jacfwd(g, has_aux=True))(Xp)
+    J, (values, fl) = jax.vmap(jax.jacfwd(g, has_aux=True))(Xp, *extra)
     return np.asarray(J)[:n], np.asarray(values)[:n], np.asarray(fl)[:n]
 
 
-def reverse(f, X):
-    """`jax.jacrev` (reverse mode: one vjp per output) of f at every row of X."""
-    Xp, n = pad_rows(X)
-    J = jax.vmap(jax.jacrev(lambda t: f(t)[0]))(Xp)
+def reverse(f, X, kinds=None):
+    """`jax.jacrev` (reverse mode: one vjp per output) of f at every row of X (`kinds`: as for
+    `forward`; these rows are padded to `ROWS_3D` only)."""
+    Xp, n = pad_rows(np.asarray(X, float))
+    extra = () if kinds is None else (pad_rows(np.asarray(kinds, np.int32)[:, None])[0][:, 0],)
+    J = jax.vmap(jax.jacrev(lambda t, *kind: f(t, *kind)[0]))(Xp, *extra)
     return np.asarray(J)[:n]
 
 
@@ -482,26 +500,39 @@ def ode_fn(rule_cls, mode):
 @pytest.fixture(scope="module")
 def ode_cases():
     """For each rule, 8 random 3-D contacts with turning slip away from regime switches (screened
-    from `ROWS_3D` candidates), the forward-mode Jacobians and central differences (h = 1e-4)."""
+    from `ROWS_3D` candidates), the forward-mode Jacobians and central differences (h = 1e-4).
+    Every rule in one batch (the rule's kind as data): the candidates in one call, the stencils in
+    another, of the same program."""
     h = 1e-4
     names = output_names(3)
-    out = {}
-    for rule_cls in RULES:
-        rng = np.random.default_rng(300 + RULES.index(rule_cls))
-        cands = random_3d_cases(rng, rule_cls, ROWS_3D)
-        f = ode_fn(rule_cls, "forward")
-        _, values, fl = forward(f, cands)
-        keep = [
-            i for i in range(len(cands)) if ode_margins_ok(cands[i], values[i], fl[i], names, 1e-2)
-        ]
+    f = ode_fn(None, "forward")
+    cands = [
+        random_3d_cases(np.random.default_rng(300 + i), rule_cls, ROWS_3D)
+        for i, rule_cls in enumerate(RULES)
+    ]
+    kinds = np.repeat([RULE_KINDS[r.name] for r in RULES], ROWS_3D)
+    allc = np.concatenate(cands)
+    _, values, fl = forward(f, allc, kinds)
+    chosen = []
+    for i in range(len(RULES)):
+        rows = range(i * ROWS_3D, (i + 1) * ROWS_3D)
+        keep = [j for j in rows if ode_margins_ok(allc[j], values[j], fl[j], names, 1e-2)]
         keep = stratified(keep, fl[:, :3], 8)
-        T = cands[keep]
-        J, values, fl = forward(f, stencil(T, h))
-        P = T.shape[1]
-        fl = fl.reshape(len(T), 2 * P + 1, -1)
-        assert np.all(fl == fl[:, :1]), "a stencil crosses a regime switch"
-        J = J.reshape(len(T), 2 * P + 1, -1, P)[:, 0]
-        out[rule_cls] = (T, J, central_differences(values, T, h), fl[:, 0])
+        chosen.append(allc[keep])
+    P = chosen[0].shape[1]
+    points = np.concatenate([stencil(T, h) for T in chosen])
+    per_rule = len(points) // len(RULES)
+    nan_rows = never_nan_rows_3d()  # in the same call (`test_gradients_never_nan_3d`)
+    kinds = np.repeat(kinds[::ROWS_3D], per_rule)
+    kinds = np.concatenate([kinds, np.full(len(nan_rows), RULE_KINDS["ivanov"])])
+    J, values, fl = forward(f, np.concatenate([points, nan_rows]), kinds)
+    out = {"never_nan": (J[len(points) :], values[len(points) :], fl[len(points) :])}
+    for i, (rule_cls, T) in enumerate(zip(RULES, chosen)):
+        sl = slice(i * per_rule, (i + 1) * per_rule)
+        fl_r = fl[sl].reshape(len(T), 2 * P + 1, -1)
+        assert np.all(fl_r == fl_r[:, :1]), "a stencil crosses a regime switch"
+        J_r = J[sl].reshape(len(T), 2 * P + 1, -1, P)[:, 0]
+        out[rule_cls] = (T, J_r, central_differences(values[sl], T, h), fl_r[:, 0])
     return out
 
 
@@ -516,39 +547,40 @@ def test_ode_path_forward_mode(ode_cases, rule_cls):
 
 
 def test_ode_cases_cover_every_3d_path(ode_cases):
-    regime = np.concatenate([r for _, _, _, r in ode_cases.values()])
+    regime = np.concatenate([ode_cases[r][3] for r in RULES])
     stuck, reversed_, stopped = regime[:, 0] == 1, regime[:, 1] == 1, regime[:, 2] == 1
     assert np.sum(~stopped) >= 3, "turning slip throughout"
     assert np.sum(stuck) >= 3, "turning slip, then stick"
     assert np.sum(reversed_) >= 2, "turning slip, then resumed slip (3.6)"
 
 
-@pytest.mark.parametrize(
-    "rule_cls",
-    # Newton's rule in the default run, the other three in -m slow: each rule's reverse pass is a
-    # program of its own (60-80 s of compiling on 2 cores); every rule's derivative through its own
-    # end is checked in the default run by forward mode against finite differences (`ode_cases`).
-    [r if r is Newton else pytest.param(r, marks=pytest.mark.slow) for r in RULES],
-    ids=lambda r: r.name,
-)
-def test_ode_path_reverse_mode(ode_cases, rule_cls):
-    # Reverse mode through diffrax's default adjoint (RecursiveCheckpointAdjoint), with events.
-    # Compiling this reverse pass through the three slip-phase solves is the costliest step of the
-    # file.
-    T, J_fwd, J_fd, _ = ode_cases[rule_cls]
-    J_rev = reverse(ode_fn(rule_cls, "reverse"), T)
+def test_ode_path_reverse_mode(ode_cases):
+    # Reverse mode through diffrax's default adjoint (RecursiveCheckpointAdjoint), with events, for
+    # every rule in one call (the rule's kind as data: one program, shared with
+    # `test_gradients_never_nan_3d`). Compiling this reverse pass through the three slip-phase
+    # solves is the costliest step of the file.
+    T = np.concatenate([ode_cases[r][0] for r in RULES])
+    kinds = np.repeat([RULE_KINDS[r.name] for r in RULES], [len(ode_cases[r][0]) for r in RULES])
+    J_all = reverse(ode_fn(None, "reverse"), T, kinds)
     names = output_names(3)
-    e = relative_error(J_rev, J_fd)
-    assert np.max(e) <= 1e-4, report(e, names, "reverse mode vs finite differences")
-    e2 = relative_error(J_rev, J_fwd)
-    assert np.max(e2) <= 1e-7, report(e2, names, "reverse vs forward mode")
+    start = 0
+    for rule_cls in RULES:
+        _, J_fwd, J_fd, _ = ode_cases[rule_cls]
+        J_rev = J_all[start : start + len(J_fwd)]
+        start += len(J_fwd)
+        e = relative_error(J_rev, J_fd)
+        assert np.max(e) <= 1e-4, report(
+            e, names, f"{rule_cls.name}: reverse mode vs finite differences"
+        )
+        e2 = relative_error(J_rev, J_fwd)
+        assert np.max(e2) <= 1e-7, report(e2, names, f"{rule_cls.name}: reverse vs forward mode")
 
 
-def test_gradients_never_nan_3d():
+def never_nan_rows_3d():
     """3-D: V_tau- = 0, mu = 0 as data, grazing turning slip, a slip direction that cannot turn
-    (closed form inside the integrating path's graph): finite values and gradients."""
+    (closed form inside the integrating path's graph); Ivanov's rule."""
     C = np.array([[2.0, 0.3, 0.2], [0.3, 1.5, 0.1], [0.2, 0.1, 1.0]])
-    rows = np.array(
+    return np.array(
         [
             pack(0.5, 0.6, [0.0, 0.0, -1.0], C),
             pack(0.05, 0.6, [0.0, 0.0, -1.0], C),
@@ -557,12 +589,18 @@ def test_gradients_never_nan_3d():
             pack(0.3, 0.6, [0.5, 0.0, -1.0], np.diag([2.0, 2.0, 1.0])),
         ]
     )
-    J, values, fl = forward(ode_fn(Ivanov, "forward"), rows)
+
+
+def test_gradients_never_nan_3d(ode_cases):
+    """The rows of `never_nan_rows_3d`: finite values and gradients (forward mode from
+    `ode_cases`' batch; reverse mode in the program of `test_ode_path_reverse_mode`)."""
+    J, values, fl = ode_cases["never_nan"]
     assert np.all(fl[:, 4] == 1)
     assert np.all(np.isfinite(values)) and np.all(np.isfinite(J))
     assert fl[3, 3] == 1, "the grazing case integrates"
     assert not np.any(fl[[0, 1, 2, 4], 3]), "the others take the closed form"
-    J_rev = reverse(ode_fn(Ivanov, "reverse"), rows)
+    rows = never_nan_rows_3d()
+    J_rev = reverse(ode_fn(None, "reverse"), rows, np.full(len(rows), RULE_KINDS["ivanov"]))
     assert np.all(np.isfinite(J_rev))
 
 

@@ -94,8 +94,14 @@ def _solve_group(names, dtype, stiff):
     def f(C, v, mu, kind, k):
         return ji.solve(C, v, mu=mu, rule=ji.RuleSpec(kind, k), throw=False, **options)
 
-    sols = jax.vmap(f)(C, v, mu, kind, k)
-    grads = jax.vmap(jax.grad(lambda *a: f(*a).energy_change, argnums=(2, 4)))(C, v, mu, kind, k)
+    def energy(*a):
+        sol = f(*a)
+        return sol.energy_change, sol
+
+    # the solutions come with the gradient, from the one program (compiling is the cost here)
+    (_, sols), grads = jax.vmap(jax.value_and_grad(energy, argnums=(2, 4), has_aux=True))(
+        C, v, mu, kind, k
+    )
     return sols, grads
 
 

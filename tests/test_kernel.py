@@ -145,11 +145,13 @@ def test_batch_gradient_with_unsolved_rows_is_that_of_the_solved_rows():
         return jnp.sum(I * I) + jnp.sum(jnp.where(jnp.isfinite(sol.v_plus), sol.v_plus, 0.0))
 
     theta = jnp.asarray([0.4, 0.6, 1.1])
-    g_all = jax.grad(loss)(theta, C, v)
-    g_fwd = jax.jacfwd(loss)(theta, C, v)
-    g_good = jax.grad(loss)(theta, C[good], v[good])
+    # jitted: eagerly, each operation of the loss and its derivatives is a program of its own
+    grad, jacfwd = jax.jit(jax.grad(loss)), jax.jit(jax.jacfwd(loss))
+    g_all = grad(theta, C, v)
+    g_fwd = jacfwd(theta, C, v)
+    g_good = grad(theta, C[good], v[good])
     # the no-impact row contributes v_plus = s v (its derivative in s), the others nothing
-    g_rest = jax.grad(loss)(theta, C[2:3], v[2:3])
+    g_rest = grad(theta, C[2:3], v[2:3])
     assert np.all(np.isfinite(g_all)) and np.all(np.isfinite(g_fwd))
     np.testing.assert_allclose(g_all, g_good + g_rest, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(g_fwd, g_all, rtol=1e-10, atol=1e-12)
