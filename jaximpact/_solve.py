@@ -454,8 +454,8 @@ def _solve_rows(C, v, muv, spec, lo, hi, rtol, opts, opts_stiff, path, stiff_mod
         # forward program does not change; its derivative (and the mask's, `masked`) reads the row's
         # flags from memory rather than redoing the validation in every loop.
         if C.shape[0] == 2 and muv is not None and hand_derived(spec, 2):
-            # The end impulse with its hand-written derivative, on the data as given (it cuts its
-            # own Jacobian on a bad row), from `C`'s own components: under `vmap` an array computed
+            # The end impulse with its hand-written derivative, on the data as given (it cuts a bad
+            # row's tangents itself), from `C`'s own components: under `vmap` an array computed
             # from `C` and then sliced three ways is written to memory ahead of a derivative
             # program's loop (XLA's CPU backend counts each slice's uses as duplicated code),
             # whereas these fuse into it. Its loop also stores the row's flags, which every other
