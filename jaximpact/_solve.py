@@ -453,7 +453,7 @@ def _solve_rows(C, v, muv, spec, lo, hi, rtol, opts, opts_stiff, path, stiff_mod
         # NaN partial inside never meets a nonzero factor. `cut_where` is `x` as a value, so the
         # forward program does not change; its derivative (and the mask's, `masked`) reads the row's
         # flags from memory rather than redoing the validation in every loop.
-        if C.shape[0] == 2 and muv is not None and hand_derived(spec, 2):
+        if muv is not None and hand_derived(spec, C.shape[0]):
             # The end impulse with its hand-written derivative, on the data as given (it cuts a bad
             # row's tangents itself), from `C`'s own components: under `vmap` an array computed
             # from `C` and then sliced three ways is written to memory ahead of a derivative

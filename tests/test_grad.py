@@ -117,14 +117,17 @@ def pad_rows(X, rows=None):
     return jnp.asarray(np.concatenate([X, np.repeat(X[-1:], rows - n, axis=0)])), n
 
 
+def pad_kinds(kinds, rows):
+    """Each row's rule kind (int32), padded as `pad_rows` pads the rows."""
+    return pad_rows(np.asarray(kinds, np.int32)[:, None], rows)[0][:, 0]
+
+
 def forward(f, X, kinds=None):
     """`jax.jacfwd` of f at every row of X, with f's value and flags (one eager batched call);
     `kinds`: each row's rule kind (for `contact_fn(None, ...)`)."""
     rows = None if kinds is None else ROWS_3D_RULES
     Xp, n = pad_rows(np.asarray(X, float), rows)
-    extra = (
-        () if kinds is None else (pad_rows(np.asarray(kinds, np.int32)[:, None], rows)[0][:, 0],)
-    )
+    extra = () if kinds is None else (pad_kinds(kinds, rows),)
 
     def g(theta, *kind):
         out, fl = f(theta, *kind)
@@ -138,7 +141,7 @@ def reverse(f, X, kinds=None):
     """`jax.jacrev` (reverse mode: one vjp per output) of f at every row of X (`kinds`: as for
     `forward`; these rows are padded to `ROWS_3D` only)."""
     Xp, n = pad_rows(np.asarray(X, float))
-    extra = () if kinds is None else (pad_rows(np.asarray(kinds, np.int32)[:, None])[0][:, 0],)
+    extra = () if kinds is None else (pad_kinds(kinds, len(Xp)),)
     J = jax.vmap(jax.jacrev(lambda t, *kind: f(t, *kind)[0]))(Xp, *extra)
     return np.asarray(J)[:n]
 
