@@ -44,20 +44,29 @@ CASES = {
     "ill_conditioned": (C_ILL, np.array([0.7, -0.3, -1.0]), 0.5),
     "mass_ratio_1e6": (C_MR, V_MR, 0.4),
 }
-RULES = [ji.Newton(0.5), ji.Poisson(0.5), ji.Stronge(0.5), ji.Ivanov(0.5), ji.Ivanov(-0.5)]
+# Ivanov's eta = 0 last: a zero coefficient, whose gradient must be finite too
+RULES = [
+    ji.Newton(0.5),
+    ji.Poisson(0.5),
+    ji.Stronge(0.5),
+    ji.Ivanov(0.5),
+    ji.Ivanov(-0.5),
+    ji.Ivanov(0.0),
+]
 
 
-KINDS = np.array([0, 1, 2, 3, 3])  # the rules of RULES as data (RuleSpec kinds)
-KS = np.array([0.5, 0.5, 0.5, 0.5, -0.5])
-# The cases in three groups, each solved in one vmapped call (one compiled program per group and
+KINDS = np.array([0, 1, 2, 3, 3, 3])  # the rules of RULES as data (RuleSpec kinds)
+KS = np.array([0.5, 0.5, 0.5, 0.5, -0.5, 0.0])
+# The cases in two groups, each solved in one vmapped call (one compiled program per group and
 # dtype, shared by every case in it: compiling the solve, not running it, is the cost of this file):
-# 3-D contacts with an explicit slip-phase solver, planar ones (closed form), and cond(C) = 1e8, which
-# takes the stiff solver. cond(C) = 1e8 is beyond float32's resolution (eps 6e-8: C is numerically
-# singular there), so float32 checks cond(C) = 1e4 instead (README, accuracy), in the explicit group.
+# 3-D contacts and planar ones (closed form). In float64 the 3-D group holds cond(C) = 1e8, which
+# takes the stiff solver: its program has both slip-phase solvers (the inputs are traced), each row
+# integrated by the one it needs. cond(C) = 1e8 is beyond float32's resolution (eps 6e-8: C is
+# numerically singular there), so float32 checks cond(C) = 1e4 instead (README, accuracy), with the
+# explicit solver only.
 GROUPS = {
-    "3-D": ["grazing", "no_initial_slip", "mu_zero", "mu_1e3", "mass_ratio_1e6"],
+    "3-D": ["grazing", "no_initial_slip", "mu_zero", "mu_1e3", "mass_ratio_1e6", "ill_conditioned"],
     "planar": ["grazing_planar", "stick_at_end_of_compression", "planar_reversal"],
-    "stiff": ["ill_conditioned"],
 }
 
 
@@ -68,21 +77,12 @@ def _case(name, dtype):
     return C, v, mu
 
 
-def _group(group, dtype):
-    names = list(GROUPS[group])
-    if dtype == jnp.float32:
-        if group == "stiff":
-            return []
-        if group == "3-D":
-            names.append("ill_conditioned")
-    return names
-
-
 def _solve_group(names, dtype, stiff):
-    """Every case of `names` with every rule of RULES: `(sols, grads)` with rows case-major. The
+    """Every case of `names` with every rule of RULES: `(sols, grads)` with rows case-major, the
+    gradients those of `energy_change + p_end` in `mu` and the coefficient (reverse mode). The
     inputs are arguments, not constants, so the solve's static choices must be given: the slip-phase
-    solver (`stiff_solver=None`: explicit only; otherwise the default stiff solver, which every row
-    of the stiff group needs)."""
+    solvers (`stiff_solver=None`: explicit only; otherwise also the default stiff solver, which the
+    row of cond(C) = 1e8 needs)."""
     rows = [_case(n, dtype) for n in names]
     C = jnp.asarray(np.stack([np.asarray(r[0]) for r in rows for _ in RULES]), dtype)
     v = jnp.asarray(np.stack([r[1] for r in rows for _ in RULES]), dtype)
@@ -96,7 +96,7 @@ def _solve_group(names, dtype, stiff):
 
     def energy(*a):
         sol = f(*a)
-        return sol.energy_change, sol
+        return sol.energy_change + sol.p_end, sol
 
     # the solutions come with the gradient, from the one program (compiling is the cost here)
     (_, sols), grads = jax.vmap(jax.value_and_grad(energy, argnums=(2, 4), has_aux=True))(
@@ -107,12 +107,12 @@ def _solve_group(names, dtype, stiff):
 
 @pytest.mark.parametrize(
     "group, dtype",
-    [(g, d) for d in (jnp.float64, jnp.float32) for g in GROUPS if _group(g, d)],
+    [(g, d) for d in (jnp.float64, jnp.float32) for g in GROUPS],
     ids=lambda x: x if isinstance(x, str) else jnp.dtype(x).name,
 )
 def test_hard_cases_are_stable(group, dtype):
-    names = _group(group, dtype)
-    sols, grads = _solve_group(names, dtype, stiff=group == "stiff")
+    names = GROUPS[group]
+    sols, grads = _solve_group(names, dtype, stiff=group == "3-D" and dtype == jnp.float64)
     for i, name in enumerate(names):
         C, v, mu = _case(name, dtype)
         rows = slice(len(RULES) * i, len(RULES) * (i + 1))
@@ -121,7 +121,7 @@ def test_hard_cases_are_stable(group, dtype):
         # Ivanov's eta = -0.5 ends before the energy minimum: where that is still in compression
         # the bodies are approaching (V_n+ < 0), flagged as still_approaching with the values kept.
         # (Within the solve's accuracy of |V-| a tiny V_n+ < 0 is not flagged: grazing cases.)
-        assert codes[:4] == ["successful"] * 4, (name, codes)
+        assert codes[:4] + codes[5:] == ["successful"] * 5, (name, codes)
         vn_plus, scale = float(sol.v_plus[4, -1]), float(np.linalg.norm(v))
         if codes[4] == "still_approaching":
             assert vn_plus < 0, name
@@ -186,10 +186,9 @@ def test_ill_conditioned_converges_in_rtol():
     assert abs(float(s.energy_change) - float(s.energy_change_integral)) < 1e-8 * float(v @ v)
 
 
-def test_zero_coefficient_and_no_impact_gradients_finite():
-    C, v, mu = CASES["no_initial_slip"]
-    g = jax.grad(lambda k: ji.solve(C, v, mu=mu, rule=ji.Ivanov(k)).p_end)(0.0)
-    assert np.isfinite(float(g))
+def test_no_impact_gradient_is_zero():
+    # a resting contact: no impact, the identity, whose gradient is exactly zero (the gradients at
+    # a zero coefficient are in test_hard_cases_are_stable: Ivanov's eta = 0 on every case)
     g = jax.grad(
         lambda mu: (
             ji.solve(
@@ -197,7 +196,7 @@ def test_zero_coefficient_and_no_impact_gradients_finite():
             ).energy_change
         )
     )(0.3)
-    assert float(g) == 0.0  # resting contact: no impact, identity
+    assert float(g) == 0.0
 
 
 def test_slip_below_stick_threshold_is_continuous_with_no_slip():
