@@ -1,13 +1,59 @@
-"""Shared helpers of the test suite: random contacts, dtype-scaled tolerances and an independent
-high-accuracy reference solver (numpy + scipy, integrating in p = I_n directly, not in the regularised
-variable the library uses)."""
+"""Shared helpers of the test suite: the contacts several test files use (the paper's rod, the
+90-degree turn into stick, 3-D slip resumption), the four rules, random contacts, dtype-scaled
+tolerances, one batched solve whose compiled programs the test files share, and an independent
+high-accuracy reference solver (numpy + scipy, integrating in p = I_n directly, not in the
+regularised variable the library uses)."""
 
 import dataclasses
+import functools
 import time
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
+
+import jaximpact as ji
+
+# The four restitution rules, in the order of their kinds (`jaximpact.RULE_KINDS`).
+RULE_CLASSES = (ji.Newton, ji.Poisson, ji.Stronge, ji.Ivanov)
+RULES = {cls.name: cls for cls in RULE_CLASSES}
+KIND = dict(ji.RULE_KINDS)
+
+# The paper's rod (section 3.2; docs/PAPER_NOTES.md, exact values): C and V- in (tau, n) at the
+# contact of a rod (L = m = 1, J = 1/6) at 45 degrees to the plane, with mu = 1.
+# (JAX arrays: the suite runs in float64, conftest.py.)
+ROD_C = jnp.array([[4.0, -3.0], [-3.0, 4.0]])
+ROD_V = jnp.array([0.6, -1.0])
+# A solid sphere of unit mass and radius on a plane: k_t = 1/m + R^2/J = 7/2.
+SPHERE_C = jnp.diag(jnp.array([3.5, 1.0]))
+
+# 3-D contacts `(C, V-, mu)`: turning slip that sticks after turning by 92 degrees (with Newton's
+# e = 0.6), and turning slip that stops where stick is impossible and resumes along theta0 (3.6)
+# (with Ivanov's eta = 0.5): stopping with stick impossible is not generic in 3-D.
+TURN_90 = (
+    np.array(
+        [
+            [1.2487291611631393, 0.034263070910657015, 0.07225348370068749],
+            [0.034263070910657015, 1.7644143782774568, -0.1604705400909782],
+            [0.07225348370068749, -0.1604705400909782, 1.7932033278818253],
+        ]
+    ),
+    np.array([-0.09284265183486211, 0.5789130905372006, -0.8304316756031935]),
+    1.011122281149359,
+)
+RESUME = (
+    np.array(
+        [
+            [1.366412345341455, -1.1121727887710569, 0.7080963754178039],
+            [-1.1121727887710569, 2.133483100840789, 0.4238098325746632],
+            [0.7080963754178039, 0.4238098325746632, 2.601571132828549],
+        ]
+    ),
+    np.array([-0.3242863515539307, -0.06750132891287158, -0.7414503228988529]),
+    1.1266569943599634,
+)
 
 
 def tol(dtype, factor=1.0):
@@ -34,6 +80,62 @@ def random_approach(rng, dim=3, min_normal=0.1):
     v = rng.normal(size=dim)
     v[-1] = -abs(v[-1]) - min_normal
     return v
+
+
+def turning_cases(n, seed):
+    """`n` random 3-D contacts `(C, V-, mu, rule name, coefficient)` (the rules in turn), then
+    TURN_90 with Newton's e = 0.6 and RESUME with Ivanov's eta = 0.5."""
+    rng = np.random.default_rng(seed)
+    out = []
+    names = list(RULES)
+    for i in range(n):
+        C = random_spd(rng)
+        v = random_approach(rng)
+        mu = float(rng.uniform(0.1, 1.5))
+        name = names[i % 4]
+        coef = (
+            float(rng.uniform(0.05, 0.95)) if name != "ivanov" else float(rng.uniform(-0.9, 0.95))
+        )
+        out.append((C, v, mu, name, coef))
+    out.append((*TURN_90, "newton", 0.6))
+    out.append((*RESUME, "ivanov", 0.5))
+    return out
+
+
+# --------------------------------------------------------------------------------------------------
+# One batched solve for the test files
+
+
+BATCH = 64  # every batch of `solve_cases` is padded to a multiple of this
+
+
+@functools.cache
+def _batched_solve(options):
+    def one(C, v, mu, kind, k):
+        return ji.solve(C, v, mu=mu, rule=ji.RuleSpec(kind, k), throw=False, **dict(options))
+
+    return jax.jit(jax.vmap(one))
+
+
+def solve_cases(cases, dtype=jnp.float64, **options):
+    """The contacts `cases` (tuples `(C, V-, mu, rule name, coefficient)`) solved as one vmapped
+    batch in `dtype`, as numpy arrays. The rules are data (`RuleSpec`) and the rows are padded to a
+    multiple of `BATCH`, so that every test file that solves contacts of one dimension with the same
+    options shares one compiled program. `options` go to `solve`; the stiff solver is left out
+    unless given (`stiff_solver=None`: traced data would build it beside the explicit one, and the
+    contacts of these tests are well conditioned)."""
+    n = len(cases)
+    idx = np.arange(-(-n // BATCH) * BATCH) % n
+    columns = (
+        np.stack([np.asarray(c[0]) for c in cases]),
+        np.stack([np.asarray(c[1]) for c in cases]),
+        np.array([c[2] for c in cases]),
+        np.array([KIND[c[3]] for c in cases], np.int32),
+        np.array([c[4] for c in cases]),
+    )
+    args = [jnp.asarray(x[idx], jnp.int32 if i == 3 else dtype) for i, x in enumerate(columns)]
+    sol = _batched_solve(tuple(sorted(({"stiff_solver": None} | options).items())))(*args)
+    return jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], sol)
 
 
 # --------------------------------------------------------------------------------------------------

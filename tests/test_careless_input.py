@@ -10,12 +10,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import ROD_C, ROD_V, SPHERE_C
 
 import jaximpact as ji
-
-ROD_C = jnp.array([[4.0, -3.0], [-3.0, 4.0]])
-ROD_V = jnp.array([0.6, -1.0])
-SPHERE_C = jnp.diag(jnp.array([3.5, 1.0]))  # a solid sphere of unit mass and radius on a plane
 
 
 def names(sol):

@@ -5,7 +5,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import random_spd
+from helpers import ROD_C, ROD_V, random_spd
 
 import jaximpact as ji
 from jaximpact._closed_form import blocks, resume_direction, stick_possible
@@ -116,7 +116,7 @@ def test_ivanov_reduces_to_4_8_for_constant_direction():
 def test_zero_coefficient_ends_at_the_anchor(rule, anchor):
     # docs/PAPER_NOTES.md, trap 8: the target is touched, not crossed
     for C, v, mu in [
-        (jnp.array([[4.0, -3.0], [-3.0, 4.0]]), jnp.array([0.6, -1.0]), 1.0),
+        (ROD_C, ROD_V, 1.0),
         (jnp.array([[2.0, 0.4], [0.4, 1.0]]), jnp.array([3.0, -1.0]), 0.2),
     ]:
         sol = ji.solve(C, v, mu=mu, rule=rule)
@@ -133,7 +133,7 @@ def test_energy_minimum_beyond_end_gives_negative_eta():
 
 
 def test_stick_exactly_at_end_of_compression_trap_10():
-    C = jnp.array([[4.0, -3.0], [-3.0, 4.0]])
+    C = ROD_C
     v = jnp.array([1.0, -1.0])  # slip stops at p = 1/7 where V_n = -1 + 7/7 = 0
     for rule in (ji.Newton(0.5), ji.Poisson(0.5), ji.Stronge(0.5), ji.Ivanov(0.5)):
         sol = ji.solve(C, v, mu=1.0, rule=rule)
@@ -161,8 +161,8 @@ def test_frictionless_closed_form():
 
 
 def test_vmapped_closed_form_float32():
-    C = jnp.array([[4.0, -3.0], [-3.0, 4.0]], jnp.float32)
-    v = jnp.array([0.6, -1.0], jnp.float32)
+    C = ROD_C.astype(jnp.float32)
+    v = ROD_V.astype(jnp.float32)
     f = jax.vmap(lambda e: ji.solve(C, v, mu=jnp.float32(1.0), rule=ji.Newton(e)))
     sol = f(jnp.array([0.8, 0.5], jnp.float32))
     assert sol.p_end.dtype == jnp.float32

@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 import pytest
+from helpers import RULE_CLASSES as RULES
 
 from jaximpact import (
     Dataset,
@@ -36,7 +37,6 @@ from jaximpact._fit import (
 
 jax.config.update("jax_enable_x64", True)
 
-RULES = (Newton, Poisson, Stronge, Ivanov)
 SETUP = load_dataset("kharaz2001").setup  # 5 mm alumina sphere
 ANGLES = np.array([5.0, 15.0, 25.0, 35.0, 45.0, 55.0, 65.0, 75.0, 85.0])
 QUANTITIES = ("tangential_cor", "rebound_spin_rad_s", "rebound_angle_deg")

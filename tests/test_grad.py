@@ -22,10 +22,10 @@ Cost. The batched derivatives run eagerly around `solve`'s compiled function: ea
 (jvp, vjp, plain values) of each contact dimension and rule class is compiled once (a rule class is
 static in `solve`, so that only its own end is built), except on the integrated 3-D path, whose
 programs are the costliest: there every rule is one batch with the rule's kind as data
-(`RuleSpec`), one forward-mode and one reverse-mode program in all. Every call uses
-the same batch size (`ROWS`, `ROWS_3D`, `ROWS_3D_RULES`) so that nothing is compiled twice. Finite differences reuse the forward
-call: the nominal case and its stencil points are rows of one batch, and the values come back as
-the auxiliary output of `jax.jacfwd`.
+(`RuleSpec`), one forward-mode and one reverse-mode program in all. The calls of each program have
+one batch size (`ROWS`, `ROWS_3D_RULES`, `ROWS_3D_REVERSE`), so that nothing is compiled twice.
+Finite differences reuse the forward call: the nominal case and its stencil points are rows of one
+batch, and the values come back as the auxiliary output of `jax.jacfwd`.
 """
 
 import diffrax as dfx
@@ -34,24 +34,27 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaximpact import Ivanov, Newton, Poisson, RuleSpec, Stronge, solve, sphere_rebound
+from jaximpact import Ivanov, Newton, Poisson, RuleSpec, solve, sphere_rebound
 from jaximpact._restitution import RULE_KINDS
 from jaximpact._solution import SCALAR_FIELDS, STATUS_NAMES
 
 jax.config.update("jax_enable_x64", True)
 
-from helpers import random_approach, random_spd  # noqa: E402
+from helpers import RESUME, ROD_C, ROD_V, RULE_CLASSES as RULES, random_approach, random_spd  # noqa: E402
 
-RULES = (Newton, Poisson, Stronge, Ivanov)
 FIELDS = tuple(f for f in SCALAR_FIELDS if f not in ("stuck", "reversed"))  # the float ones
 COEFFICIENTS = ("newton", "poisson", "stronge", "ivanov")
 ROWS = (
     480  # every batched planar call has this many rows (padded): each transformation compiles once
 )
-ROWS_3D = 192  # the same for the integrated 3-D path (8 cases x 23 stencil rows)
+ROWS_3D = 192  # random candidates per rule on the integrated 3-D path (8 chosen: 184 stencil rows)
 # The integrated path's forward-mode checks take every rule in one batch, the rule's kind as data
 # (`RuleSpec`): one compiled program instead of one per rule class.
 ROWS_3D_RULES = len(RULES) * ROWS_3D
+# The integrated path's reverse-mode check: the 32 chosen cases and the 5 rows of
+# `never_nan_rows_3d`, padded to 40. Reverse mode runs one adaptive solve per output and row, so
+# these rows are not padded to `ROWS_3D`.
+ROWS_3D_REVERSE = 40
 # The integrated path: Tsit5 compiles faster than the float64 default (Dopri8); the gradient code is
 # the same. The stiff solver is not built (these contacts are well conditioned).
 ODE_OPTIONS = dict(solver=dfx.Tsit5(), stiff_solver=None)
@@ -139,8 +142,9 @@ def forward(f, X, kinds=None):
 
 def reverse(f, X, kinds=None):
     """`jax.jacrev` (reverse mode: one vjp per output) of f at every row of X (`kinds`: as for
-    `forward`; these rows are padded to `ROWS_3D` only)."""
-    Xp, n = pad_rows(np.asarray(X, float))
+    `forward`; 3-D rows are padded to `ROWS_3D_REVERSE`)."""
+    X = np.asarray(X, float)
+    Xp, n = pad_rows(X, ROWS if X.shape[1] == 7 else ROWS_3D_REVERSE)
     extra = () if kinds is None else (pad_kinds(kinds, len(Xp)),)
     J = jax.vmap(jax.jacrev(lambda t, *kind: f(t, *kind)[0]))(Xp, *extra)
     return np.asarray(J)[:n]
@@ -296,7 +300,7 @@ def test_planar_closed_form_gradients(rule_cls):
 def test_reverse_mode_on_the_papers_rod():
     # Section 3.2: the rod, mu = 1, e = 0.8: I2 = 27/35 (the collision ends in stick). Reverse mode
     # (jax.jacrev: jax.grad of each output) against central differences.
-    theta = pack(1.0, 0.8, [0.6, -1.0], [[4.0, -3.0], [-3.0, 4.0]])
+    theta = pack(1.0, 0.8, ROD_V, ROD_C)
     f = contact_fn(Newton, 2)
     J_rev = reverse(f, theta[None])
     h = 1e-6
@@ -447,24 +451,12 @@ def test_mu_zero_gradient_is_the_right_derivative():
 # The integrated 3-D path (diffrax with events): 4 rules x 8 cases
 
 
-# A contact whose turning slip stops and resumes along theta0 (3.6), from tests/test_slip_ode.py:
-# stopping with stick impossible is not generic in 3-D, so resumed-slip cases are perturbations of it.
-RESUME = (
-    [
-        [1.366412345341455, -1.1121727887710569, 0.7080963754178039],
-        [-1.1121727887710569, 2.133483100840789, 0.4238098325746632],
-        [0.7080963754178039, 0.4238098325746632, 2.601571132828549],
-    ],
-    [-0.3242863515539307, -0.06750132891287158, -0.7414503228988529],
-    1.1266569943599634,
-)
-
-
 def random_3d_cases(rng, rule_cls, n):
     cases = []
     for i in range(n):
         if i % 3 == 0:  # near RESUME: turning slip that stops, then resumes
-            C0, v0, mu0 = (np.asarray(x) for x in RESUME)
+            # RESUME stops with stick impossible, which is not generic in 3-D
+            C0, v0, mu0 = RESUME
             A = rng.normal(size=(3, 3)) * 0.03
             C = C0 + 0.5 * (A + A.T)
             v = v0 * (1 + rng.uniform(-0.05, 0.05, size=3))
@@ -500,12 +492,11 @@ def ode_fn(rule_cls, mode):
     return contact_fn(rule_cls, 3, **ODE_OPTIONS, **extra)
 
 
-@pytest.fixture(scope="module")
 def ode_cases():
     """For each rule, 8 random 3-D contacts with turning slip away from regime switches (screened
-    from `ROWS_3D` candidates), the forward-mode Jacobians and central differences (h = 1e-4).
-    Every rule in one batch (the rule's kind as data): the candidates in one call, the stencils in
-    another, of the same program."""
+    from `ROWS_3D` candidates), the forward-mode Jacobians and central differences (h = 1e-4), and
+    the forward-mode Jacobians at `never_nan_rows_3d`. Every rule in one batch (the rule's kind as
+    data): the candidates in one call, the stencils in another, of the same program."""
     h = 1e-4
     names = output_names(3)
     f = ode_fn(None, "forward")
@@ -525,7 +516,7 @@ def ode_cases():
     P = chosen[0].shape[1]
     points = np.concatenate([stencil(T, h) for T in chosen])
     per_rule = len(points) // len(RULES)
-    nan_rows = never_nan_rows_3d()  # in the same call (`test_gradients_never_nan_3d`)
+    nan_rows = never_nan_rows_3d()  # in the same call
     kinds = np.repeat(kinds[::ROWS_3D], per_rule)
     kinds = np.concatenate([kinds, np.full(len(nan_rows), RULE_KINDS["ivanov"])])
     J, values, fl = forward(f, np.concatenate([points, nan_rows]), kinds)
@@ -537,46 +528,6 @@ def ode_cases():
         J_r = J[sl].reshape(len(T), 2 * P + 1, -1, P)[:, 0]
         out[rule_cls] = (T, J_r, central_differences(values[sl], T, h), fl_r[:, 0])
     return out
-
-
-@pytest.mark.parametrize("rule_cls", RULES, ids=lambda r: r.name)
-def test_ode_path_forward_mode(ode_cases, rule_cls):
-    T, J_fwd, J_fd, regime = ode_cases[rule_cls]
-    assert np.all(regime[:, 3] == 1), "every case integrates a turning slip phase"
-    names = output_names(3)
-    assert np.all(np.isfinite(J_fwd))
-    e = relative_error(J_fwd, J_fd)
-    assert np.max(e) <= 1e-4, report(e, names, "forward mode vs finite differences")
-
-
-def test_ode_cases_cover_every_3d_path(ode_cases):
-    regime = np.concatenate([ode_cases[r][3] for r in RULES])
-    stuck, reversed_, stopped = regime[:, 0] == 1, regime[:, 1] == 1, regime[:, 2] == 1
-    assert np.sum(~stopped) >= 3, "turning slip throughout"
-    assert np.sum(stuck) >= 3, "turning slip, then stick"
-    assert np.sum(reversed_) >= 2, "turning slip, then resumed slip (3.6)"
-
-
-def test_ode_path_reverse_mode(ode_cases):
-    # Reverse mode through diffrax's default adjoint (RecursiveCheckpointAdjoint), with events, for
-    # every rule in one call (the rule's kind as data: one program, shared with
-    # `test_gradients_never_nan_3d`). Compiling this reverse pass through the three slip-phase
-    # solves is the costliest step of the file.
-    T = np.concatenate([ode_cases[r][0] for r in RULES])
-    kinds = np.repeat([RULE_KINDS[r.name] for r in RULES], [len(ode_cases[r][0]) for r in RULES])
-    J_all = reverse(ode_fn(None, "reverse"), T, kinds)
-    names = output_names(3)
-    start = 0
-    for rule_cls in RULES:
-        _, J_fwd, J_fd, _ = ode_cases[rule_cls]
-        J_rev = J_all[start : start + len(J_fwd)]
-        start += len(J_fwd)
-        e = relative_error(J_rev, J_fd)
-        assert np.max(e) <= 1e-4, report(
-            e, names, f"{rule_cls.name}: reverse mode vs finite differences"
-        )
-        e2 = relative_error(J_rev, J_fwd)
-        assert np.max(e2) <= 1e-7, report(e2, names, f"{rule_cls.name}: reverse vs forward mode")
 
 
 def never_nan_rows_3d():
@@ -594,17 +545,52 @@ def never_nan_rows_3d():
     )
 
 
-def test_gradients_never_nan_3d(ode_cases):
-    """The rows of `never_nan_rows_3d`: finite values and gradients (forward mode from
-    `ode_cases`' batch; reverse mode in the program of `test_ode_path_reverse_mode`)."""
-    J, values, fl = ode_cases["never_nan"]
+def test_ode_path_gradients():
+    """The integrated path's derivatives, every rule: forward mode (`ode_cases`) and reverse mode
+    (diffrax's default adjoint, RecursiveCheckpointAdjoint, with events) against central
+    differences and each other; the cases cover every 3-D path; the rows of `never_nan_rows_3d`
+    have finite values and gradients in both modes. One test, so that the two programs (forward
+    and reverse mode of every rule, the costliest of the suite) are compiled in one worker process
+    only; compiling the reverse pass through the three slip-phase solves is the costliest step."""
+    cases = ode_cases()
+    names = output_names(3)
+    for rule_cls in RULES:
+        T, J_fwd, J_fd, regime = cases[rule_cls]
+        assert np.all(regime[:, 3] == 1), f"{rule_cls.name}: every case integrates turning slip"
+        assert np.all(np.isfinite(J_fwd)), rule_cls.name
+        e = relative_error(J_fwd, J_fd)
+        assert np.max(e) <= 1e-4, report(
+            e, names, f"{rule_cls.name}: forward mode vs finite differences"
+        )
+    regime = np.concatenate([cases[r][3] for r in RULES])
+    stuck, reversed_, stopped = regime[:, 0] == 1, regime[:, 1] == 1, regime[:, 2] == 1
+    assert np.sum(~stopped) >= 3, "turning slip throughout"
+    assert np.sum(stuck) >= 3, "turning slip, then stick"
+    assert np.sum(reversed_) >= 2, "turning slip, then resumed slip (3.6)"
+
+    J, values, fl = cases["never_nan"]
     assert np.all(fl[:, 4] == 1)
     assert np.all(np.isfinite(values)) and np.all(np.isfinite(J))
     assert fl[3, 3] == 1, "the grazing case integrates"
     assert not np.any(fl[[0, 1, 2, 4], 3]), "the others take the closed form"
-    rows = never_nan_rows_3d()
-    J_rev = reverse(ode_fn(None, "reverse"), rows, np.full(len(rows), RULE_KINDS["ivanov"]))
-    assert np.all(np.isfinite(J_rev))
+
+    # reverse mode: every rule's cases and the never-NaN rows in one call
+    T = np.concatenate([cases[r][0] for r in RULES] + [never_nan_rows_3d()])
+    kinds = np.repeat([RULE_KINDS[r.name] for r in RULES], [len(cases[r][0]) for r in RULES])
+    kinds = np.concatenate([kinds, np.full(len(never_nan_rows_3d()), RULE_KINDS["ivanov"])])
+    J_all = reverse(ode_fn(None, "reverse"), T, kinds)
+    assert np.all(np.isfinite(J_all[len(kinds) - len(never_nan_rows_3d()) :]))
+    start = 0
+    for rule_cls in RULES:
+        _, J_fwd, J_fd, _ = cases[rule_cls]
+        J_rev = J_all[start : start + len(J_fwd)]
+        start += len(J_fwd)
+        e = relative_error(J_rev, J_fd)
+        assert np.max(e) <= 1e-4, report(
+            e, names, f"{rule_cls.name}: reverse mode vs finite differences"
+        )
+        e2 = relative_error(J_rev, J_fwd)
+        assert np.max(e2) <= 1e-7, report(e2, names, f"{rule_cls.name}: reverse vs forward mode")
 
 
 # --------------------------------------------------------------------------------------------------

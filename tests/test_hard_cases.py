@@ -5,11 +5,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import random_spd
+from helpers import ROD_C, random_spd
 
 import jaximpact as ji
 
-ROD = np.array([[4.0, -3.0], [-3.0, 4.0]])
 _rng = np.random.default_rng(5)
 C3 = random_spd(_rng)
 C_ILL = random_spd(_rng, cond=1e8)
@@ -35,11 +34,11 @@ C_MR, V_MR = _two_spheres_mass_ratio()
 
 CASES = {
     "grazing": (C3, np.array([1.0, 0.5, -1e-12 * np.sqrt(1.25)]), 0.5),
-    "grazing_planar": (ROD, np.array([0.6, -1e-12 * 0.6]), 1.0),
+    "grazing_planar": (ROD_C, np.array([0.6, -1e-12 * 0.6]), 1.0),
     "no_initial_slip": (C3, np.array([0.0, 0.0, -1.0]), 0.5),
     "mu_zero": (C3, np.array([0.7, -0.3, -1.0]), 0.0),
     "mu_1e3": (C3, np.array([0.7, -0.3, -1.0]), 1e3),
-    "stick_at_end_of_compression": (ROD, np.array([1.0, -1.0]), 1.0),
+    "stick_at_end_of_compression": (ROD_C, np.array([1.0, -1.0]), 1.0),
     "planar_reversal": (np.array([[1.0, 0.8], [0.8, 1.0]]), np.array([-0.5, -1.0]), 0.3),
     "ill_conditioned": (C_ILL, np.array([0.7, -0.3, -1.0]), 0.5),
     "mass_ratio_1e6": (C_MR, V_MR, 0.4),
@@ -192,7 +191,7 @@ def test_no_impact_gradient_is_zero():
     g = jax.grad(
         lambda mu: (
             ji.solve(
-                ROD, np.array([0.5, 0.0]), mu=mu, rule=ji.Newton(0.5), throw=False
+                ROD_C, np.array([0.5, 0.0]), mu=mu, rule=ji.Newton(0.5), throw=False
             ).energy_change
         )
     )(0.3)

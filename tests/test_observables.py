@@ -27,9 +27,8 @@ from jaximpact import (
 
 jax.config.update("jax_enable_x64", True)
 
-from helpers import tol  # noqa: E402
+from helpers import RULE_CLASSES as RULES, tol  # noqa: E402
 
-RULES = (Newton, Poisson, Stronge, Ivanov)
 RADIUS, MASS = 0.0025, 2.618e-4  # Kharaz's alumina sphere
 INERTIA = 0.4 * MASS * RADIUS**2
 

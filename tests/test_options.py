@@ -16,12 +16,11 @@ import diffrax as dfx
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import ROD_C, ROD_V
 
 import jaximpact as ji
 from jaximpact._cli import main
 
-ROD_C = jnp.array([[4.0, -3.0], [-3.0, 4.0]])
-ROD_V = jnp.array([0.6, -1.0])
 OPTS = ji.SolveOptions(rtol=0.5)
 RULE = ji.Ivanov(-0.2)
 MASS, RADIUS = 0.01, 0.005

@@ -5,14 +5,11 @@ Closed-form paths are exact: checked to 1e-12 in float64.
 
 import math
 
-import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import ROD_C, ROD_V
 
 import jaximpact as ji
-
-ROD_C = jnp.array([[4.0, -3.0], [-3.0, 4.0]])
-ROD_V = jnp.array([0.6, -1.0])
 
 
 def test_rod_matrix_from_bodies():

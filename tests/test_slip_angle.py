@@ -16,8 +16,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import ReferenceTooSlow, random_approach, random_spd, reference_solve
-from test_slip_ode import KIND, RULES, _cases
+from helpers import (
+    KIND,
+    RESUME,
+    TURN_90,
+    ReferenceTooSlow,
+    random_approach,
+    random_spd,
+    reference_solve,
+    solve_cases,
+    turning_cases,
+)
 
 import jaximpact as ji
 from jaximpact._restitution import RuleSpec
@@ -86,20 +95,6 @@ def _angle(cases, dtype=jnp.float64, opts=None):
     return sol, np.asarray(hard)[:n]
 
 
-@functools.cache
-def _ode_batch():
-    def one(C, v, mu, kind, k):
-        return ji.solve(C, v, mu=mu, rule=ji.RuleSpec(kind, k), throw=False, stiff_solver=None)
-
-    return jax.jit(jax.vmap(one))
-
-
-def _ode(cases):
-    (Cs, vs, mus, kinds, coefs), n = _columns(cases)
-    sol = _ode_batch()(*(jnp.asarray(x) for x in (Cs, vs, mus, kinds, coefs)))
-    return jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], sol)
-
-
 def _errors(sol, ref, cases):
     """Per row and field: the error relative to |I| (energies: |V-|^2 |I|)."""
     out = {}
@@ -127,7 +122,9 @@ def _turning_cases(n, seed, mu_lo=0.1, mu_hi=1.5):
 
 
 def test_against_the_independent_reference():
-    cases = _cases(30, seed=20261213)  # with a 92-degree swirl into stick and a 3-D resumption
+    cases = turning_cases(
+        30, seed=20261213
+    )  # with a 92-degree swirl into stick and a 3-D resumption
     sol, hard = _angle(cases)
     assert hard.sum() <= 2, hard.sum()
     checked = 0
@@ -161,7 +158,7 @@ def test_against_the_independent_reference():
 def test_against_the_integrated_path_on_random_turning_contacts():
     cases = _turning_cases(BATCH, seed=3)
     sol, hard = _angle(cases)
-    ref = _ode(cases)
+    ref = solve_cases(cases)
     assert np.all(np.asarray(ref.used_ode))
     assert hard.sum() <= 3, hard.sum()
     for f, e in _errors(sol, ref, cases).items():
@@ -190,7 +187,7 @@ def _stick_boundary_cases(seed):
 def test_near_the_stick_boundary():
     cases = _stick_boundary_cases(seed=17)
     sol, hard = _angle(cases)
-    ref = _ode(cases)
+    ref = solve_cases(cases)
     assert hard.sum() <= 0.1 * len(cases), hard.sum()
     for f, e in _errors(sol, ref, cases).items():
         assert e[~hard].max() <= TOL, (f, e[~hard].max())
@@ -228,7 +225,7 @@ def _ray_threshold_cases(seed):
 def test_near_the_mu_where_the_number_of_rays_changes():
     cases = _ray_threshold_cases(seed=5)
     sol, hard = _angle(cases)
-    ref = _ode(cases)
+    ref = solve_cases(cases)
     errs = _errors(sol, ref, cases)
     for f, e in errs.items():
         assert e[~hard].max() <= TOL, (f, e[~hard].max())
@@ -323,38 +320,30 @@ def test_float32():
         assert d[ok].max() <= 1e-4, (f, d[ok].max())
 
 
-@pytest.mark.parametrize("name", ["turn_90", "resume"])
-def test_solve_with_path_angle_equals_the_integrated_path(name):
-    C, v, mu, rule_name, k = {"turn_90": _cases(0, 1)[0], "resume": _cases(0, 1)[1]}[name]
-    rule = RULES[rule_name](k)
-    a = ji.solve(C, v, mu=mu, rule=rule, method="angle")
-    b = ji.solve(C, v, mu=mu, rule=rule)
-    assert bool(a.ok) and bool(b.ok)
-    scale = float(np.linalg.norm(b.impulse))
-    np.testing.assert_allclose(a.impulse, b.impulse, rtol=0, atol=TOL * scale)
-    assert bool(a.stuck) == bool(b.stuck) and bool(a.reversed) == bool(b.reversed)
+def test_solve_with_path_angle_equals_the_integrated_path():
+    # the 92-degree turn into stick and the 3-D resumption: the same impulse and regime
+    cases = [(*TURN_90, "newton", 0.6), (*RESUME, "ivanov", 0.5)]
+    a = solve_cases(cases, method="angle")
+    b = solve_cases(cases)
+    assert np.all(a.ok) and np.all(b.ok)
+    scale = np.linalg.norm(b.impulse, axis=1, keepdims=True)
+    assert np.all(np.abs(a.impulse - b.impulse) <= TOL * scale), np.abs(a.impulse - b.impulse)
+    np.testing.assert_array_equal(a.stuck, b.stuck)
+    np.testing.assert_array_equal(a.reversed, b.reversed)
+    assert a.stuck[0] and a.reversed[1]
 
 
-@pytest.mark.slow  # a program of its own (about 40 s to compile): the slow suite's
 def test_solve_with_path_angle_sends_hard_rows_to_the_integrator():
     # near the mu where rays are born or die: the flagged rows are integrated, so every row agrees
+    # (the program of the test above)
     cases = _ray_threshold_cases(seed=5)[:16]
-
-    def one(C, v, mu, kind, k):
-        return ji.solve(C, v, mu=mu, rule=ji.RuleSpec(kind, k), throw=False, method="angle")
-
-    Cs = jnp.asarray(np.stack([c[0] for c in cases]))
-    vs = jnp.asarray(np.stack([c[1] for c in cases]))
-    mus = jnp.asarray([c[2] for c in cases])
-    kinds = jnp.asarray([KIND[c[3]] for c in cases])
-    ks = jnp.asarray([c[4] for c in cases])
-    sol = jax.vmap(one)(Cs, vs, mus, kinds, ks)
-    ref = _ode(cases)
-    assert np.all(np.asarray(sol.ok))
+    sol = solve_cases(cases, method="angle")
+    ref = solve_cases(cases)
+    assert np.all(sol.ok)
     scale = np.linalg.norm(ref.impulse, axis=1)
-    d = np.abs(np.asarray(sol.impulse) - ref.impulse).max(axis=1) / scale
+    d = np.abs(sol.impulse - ref.impulse).max(axis=1) / scale
     assert d.max() <= TOL, d.max()
-    assert np.any(np.asarray(sol.used_ode))  # some rows were flagged and integrated
+    assert np.any(sol.used_ode)  # some rows were flagged and integrated
 
 
 # Ten programs of their own (values and gradients, both paths, both dtypes): the slow suite's.

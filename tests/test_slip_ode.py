@@ -9,7 +9,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import ReferenceTooSlow, random_approach, random_spd, reference_solve
+from helpers import (
+    RESUME,
+    RULES,
+    TURN_90,
+    ReferenceTooSlow,
+    random_approach,
+    reference_solve,
+    solve_cases,
+    turning_cases,
+)
 
 import jaximpact as ji
 
@@ -17,67 +26,6 @@ import jaximpact as ji
 TOL = 1e-10
 # the reference takes 0.1-2.5 s on most cases; a few at the stick boundary take minutes
 REFERENCE_TIME_LIMIT_S = 20.0
-RULES = {"newton": ji.Newton, "poisson": ji.Poisson, "stronge": ji.Stronge, "ivanov": ji.Ivanov}
-KIND = {"newton": 0, "poisson": 1, "stronge": 2, "ivanov": 3}
-
-# Turning slip with stick after a 92-degree turn, and turning slip resumed along theta0 (3.6).
-TURN_90 = (
-    [
-        [1.2487291611631393, 0.034263070910657015, 0.07225348370068749],
-        [0.034263070910657015, 1.7644143782774568, -0.1604705400909782],
-        [0.07225348370068749, -0.1604705400909782, 1.7932033278818253],
-    ],
-    [-0.09284265183486211, 0.5789130905372006, -0.8304316756031935],
-    1.011122281149359,
-)
-RESUME = (
-    [
-        [1.366412345341455, -1.1121727887710569, 0.7080963754178039],
-        [-1.1121727887710569, 2.133483100840789, 0.4238098325746632],
-        [0.7080963754178039, 0.4238098325746632, 2.601571132828549],
-    ],
-    [-0.3242863515539307, -0.06750132891287158, -0.7414503228988529],
-    1.1266569943599634,
-)
-
-
-def _solve_batch(Cs, vs, mus, kinds, coefs):
-    """One compiled solve for all rules: rules as data (RuleSpec). The contacts of `_cases` are well
-    conditioned (cond(C) <= 14), so the stiff solver, which traced data would also build (each row
-    then takes the solver its C needs), is left out: the same values, a smaller program."""
-
-    def one(C, v, mu, kind, k):
-        return ji.solve(C, v, mu=mu, rule=ji.RuleSpec(kind, k), throw=False, stiff_solver=None)
-
-    return jax.vmap(one)(Cs, vs, mus, kinds, coefs)
-
-
-def _cases(n, seed):
-    rng = np.random.default_rng(seed)
-    out = []
-    names = list(RULES)
-    for i in range(n):
-        C = random_spd(rng)
-        v = random_approach(rng)
-        mu = float(rng.uniform(0.1, 1.5))
-        name = names[i % 4]
-        coef = (
-            float(rng.uniform(0.05, 0.95)) if name != "ivanov" else float(rng.uniform(-0.9, 0.95))
-        )
-        out.append((C, v, mu, name, coef))
-    out.append((np.array(TURN_90[0]), np.array(TURN_90[1]), TURN_90[2], "newton", 0.6))
-    out.append((np.array(RESUME[0]), np.array(RESUME[1]), RESUME[2], "ivanov", 0.5))
-    return out
-
-
-def _solve_cases(cases, dtype=jnp.float64):
-    """`_cases` solved as one vmapped batch in `dtype`."""
-    Cs = jnp.asarray(np.stack([c[0] for c in cases]), dtype)
-    vs = jnp.asarray(np.stack([c[1] for c in cases]), dtype)
-    mus = jnp.asarray([c[2] for c in cases], dtype)
-    kinds = jnp.asarray([KIND[c[3]] for c in cases])
-    coefs = jnp.asarray([c[4] for c in cases], dtype)
-    return _solve_batch(Cs, vs, mus, kinds, coefs)
 
 
 def _assert_solved(sol):
@@ -90,7 +38,7 @@ def _assert_solved(sol):
 
 
 def _check_against_reference(cases, tol_rel):
-    sol = _solve_cases(cases)
+    sol = solve_cases(cases)
     _assert_solved(sol)
     assert np.asarray(sol.used_ode).sum() >= len(cases) - 2
     checked = 0
@@ -135,7 +83,7 @@ def _check_against_reference(cases, tol_rel):
 
 
 def test_ode_path_against_reference_50_cases_all_rules():
-    cases = _cases(52, seed=20261213)
+    cases = turning_cases(52, seed=20261213)
     sol = _check_against_reference(cases, tol_rel=TOL)
     # the sample exercises stick, slip to the end, and resumption
     assert np.asarray(sol.stuck).any() and (~np.asarray(sol.stuck)).any()
@@ -145,8 +93,8 @@ def test_ode_path_against_reference_50_cases_all_rules():
 def test_ode_path_float32_within_10_rtol():
     # float32's default rtol is 1e-5; the float64 solve (checked above to 1e-10) is the reference.
     # Measured on these 54 cases: 1.2e-5 on the impulse, 3.5e-6 on p_end (relative to |I|).
-    cases = _cases(52, seed=20261213)
-    ref, sol = _solve_cases(cases), _solve_cases(cases, jnp.float32)
+    cases = turning_cases(52, seed=20261213)
+    ref, sol = solve_cases(cases), solve_cases(cases, jnp.float32)
     assert sol.impulse.dtype == jnp.float32
     _assert_solved(sol)
     assert np.asarray(sol.used_ode).sum() >= len(cases) - 2
@@ -162,16 +110,16 @@ def test_impulse_path_samples_agree_with_the_solve():
     # impulse_path samples the slip phase from the dense output, which `solve` does not use at its
     # milestones (they are re-stepped): the samples at I1 and I2 agree with the solve to 100 x rtol
     # (measured: 6e-11 relative, median 2e-13)
+    cases = turning_cases(24, seed=11)
+    sols = solve_cases(cases)
     checked = 0
-    for C, v, mu, name, k in _cases(24, seed=11):
-        rule = RULES[name](k)
-        sol = ji.solve(C, v, mu=mu, rule=rule)
-        p = np.array([0.0, float(sol.p_compression), float(sol.p_end)])
-        if not (bool(sol.used_ode) and p[1] < p[2]):
+    for i, (C, v, mu, name, k) in enumerate(cases):
+        p = np.array([0.0, sols.p_compression[i], sols.p_end[i]])
+        if not (sols.used_ode[i] and p[1] < p[2]):
             continue
-        path = ji.impulse_path(C, v, mu=mu, rule=rule, p=p)
-        scale = float(np.linalg.norm(np.asarray(sol.impulse)))
-        np.testing.assert_allclose(path.impulse[-1], sol.impulse, rtol=0, atol=1e-9 * scale)
+        path = ji.impulse_path(C, v, mu=mu, rule=RULES[name](k), p=p)
+        scale = float(np.linalg.norm(sols.impulse[i]))
+        np.testing.assert_allclose(path.impulse[-1], sols.impulse[i], rtol=0, atol=1e-9 * scale)
         assert abs(float(path.velocity[1, -1])) <= 1e-9 * float(np.linalg.norm(v))  # V_n(I1) = 0
         checked += 1
     assert checked >= 20
@@ -179,7 +127,7 @@ def test_impulse_path_samples_agree_with_the_solve():
 
 @pytest.mark.slow
 def test_ode_path_against_reference_200_more_cases():
-    _check_against_reference(_cases(200, seed=7), tol_rel=TOL)
+    _check_against_reference(turning_cases(200, seed=7), tol_rel=TOL)
 
 
 def test_turn_by_more_than_90_degrees_then_stick():
@@ -213,17 +161,19 @@ def test_ode_equals_closed_form_when_direction_cannot_turn():
     rng = np.random.default_rng(5)
     # a sphere-like C (tangentially isotropic, uncoupled) never turns; nor does slip along an
     # eigen-direction of K with c = 0
-    Cs, vs = [], []
+    contacts = []
     for _ in range(6):
         k = rng.uniform(1.5, 4.0)
-        Cs.append(np.diag([k, k, 1.0]))
-        vs.append(random_approach(rng))
-    for rule in (ji.Newton(0.7), ji.Stronge(0.7), ji.Ivanov(0.4)):
-        for C, v in zip(Cs, vs):
-            a = ji.solve(C, v, mu=0.3, rule=rule)
-            b = ji.solve(C, v, mu=0.3, rule=rule, method="ode")
-            assert not bool(a.used_ode) and bool(b.used_ode)
-            np.testing.assert_allclose(b.impulse, a.impulse, rtol=1e-9, atol=1e-10)
+        contacts.append((np.diag([k, k, 1.0]), random_approach(rng)))
+    cases = [
+        (C, v, 0.3, name, coef)
+        for name, coef in (("newton", 0.7), ("stronge", 0.7), ("ivanov", 0.4))
+        for C, v in contacts
+    ]
+    a = solve_cases(cases)
+    b = solve_cases(cases, method="ode")
+    assert not np.any(a.used_ode) and np.all(b.used_ode)
+    np.testing.assert_allclose(b.impulse, a.impulse, rtol=1e-9, atol=1e-10)
 
 
 # A program of its own (the forward-mode diffrax solve, compiled eagerly twice): the slow suite's.

@@ -4,11 +4,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import ROD_C, ROD_V, SPHERE_C
 
 import jaximpact as ji
 
-ROD_C = jnp.array([[4.0, -3.0], [-3.0, 4.0]])
-ROD_V = jnp.array([0.6, -1.0])
 C3 = jnp.array([[2.0, 0.3, 0.4], [0.3, 1.5, -0.2], [0.4, -0.2, 1.0]])
 V3 = jnp.array([0.5, -0.4, -1.0])
 
@@ -217,7 +216,6 @@ def test_tolerances_are_data_one_compilation():
 # compliance= (issue 14): the compliant solve through solve and sphere_rebound, and its refusals
 
 HM = ji.HertzMindlin(poisson_ratio=0.23)
-SPHERE_C = jnp.diag(jnp.array([3.5, 1.0]))  # a solid sphere, m = 1 (k_t = 1/m + R^2/J = 7/2)
 
 
 def test_compliance_through_solve_and_sphere_rebound():

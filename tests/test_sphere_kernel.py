@@ -19,10 +19,8 @@ from jaximpact import (
     OBSERVABLES,
     Ivanov,
     Newton,
-    Poisson,
     RuleSpec,
     SolveOptions,
-    Stronge,
     sphere_rebound,
 )
 from jaximpact._safe_math import pack
@@ -31,9 +29,7 @@ from jaximpact._sphere_kernel import atan2_deg, sincos_deg
 
 jax.config.update("jax_enable_x64", True)
 
-from helpers import tol  # noqa: E402
-
-RULES = (Newton, Poisson, Stronge, Ivanov)
+from helpers import RULE_CLASSES as RULES, tol  # noqa: E402
 
 
 def _cases(rng, n):

@@ -5,11 +5,10 @@ the same dense solve (tolerances: a few times the default rtol, relative to the 
 """
 
 import numpy as np
+from helpers import ROD_C, ROD_V, RULE_CLASSES as RULES
 from hypothesis import HealthCheck, example, given, settings, strategies as st
 
 import jaximpact as ji
-
-RULES = [ji.Newton, ji.Poisson, ji.Stronge, ji.Ivanov]
 
 
 def _spd(seed, dim):
@@ -123,7 +122,6 @@ def test_impulse_stays_in_the_friction_cone(args):
 
 def test_newton_rule_can_create_energy_poisson_cannot():
     # the paper's section 3 example: Newton e = 0.8 creates energy; the same e as kappa does not
-    C = np.array([[4.0, -3.0], [-3.0, 4.0]])
-    v = np.array([0.6, -1.0])
+    C, v = ROD_C, ROD_V
     assert float(ji.solve(C, v, mu=1.0, rule=ji.Newton(0.8)).energy_change) > 0
     assert float(ji.solve(C, v, mu=1.0, rule=ji.Poisson(0.8)).energy_change) < 0

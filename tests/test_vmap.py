@@ -41,9 +41,9 @@ def test_vmap_3d_mixed_rules_and_bad_rows():
     names = [ji.status_name(c) for c in np.asarray(out.status_code)]
     assert names[3] == "nonfinite_input" and names[7] == "negative_mu"
     assert all(nm == "successful" for i, nm in enumerate(names) if i not in (3, 7))
-    rules = [ji.Newton, ji.Poisson, ji.Stronge, ji.Ivanov]
-    for i in (0, 5, 10):
-        one = ji.solve(Cs[i], vs[i], mu=mus[i], rule=rules[kinds[i]](ks[i]))
+    # rows of one rule (Newton's, kinds[i] = 0), so that the single solves share one program
+    for i in (0, 4, 8):
+        one = ji.solve(Cs[i], vs[i], mu=mus[i], rule=ji.Newton(ks[i]))
         # batched arithmetic is not bit-identical and steers the adaptive steps slightly
         # differently: both agree with the truth to 10 x rtol (1e-10 of |I|)
         scale = float(np.linalg.norm(one.impulse))
