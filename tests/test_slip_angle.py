@@ -122,9 +122,8 @@ def _turning_cases(n, seed, mu_lo=0.1, mu_hi=1.5):
 
 
 def test_against_the_independent_reference():
-    cases = turning_cases(
-        30, seed=20261213
-    )  # with a 92-degree swirl into stick and a 3-D resumption
+    # with a 92-degree swirl into stick and a 3-D resumption
+    cases = turning_cases(30, seed=20261213)
     sol, hard = _angle(cases)
     assert hard.sum() <= 2, hard.sum()
     checked = 0
@@ -331,6 +330,11 @@ def test_solve_with_path_angle_equals_the_integrated_path():
     np.testing.assert_array_equal(a.stuck, b.stuck)
     np.testing.assert_array_equal(a.reversed, b.reversed)
     assert a.stuck[0] and a.reversed[1]
+    # one contact with a rule class, as a user calls it (its own program: concrete data, a static
+    # rule): the same as the batch's row
+    one = ji.solve(*TURN_90[:2], mu=TURN_90[2], rule=ji.Newton(0.6), method="angle")
+    assert bool(one.ok) and bool(one.stuck)
+    np.testing.assert_allclose(one.impulse, b.impulse[0], rtol=0, atol=TOL * scale[0, 0])
 
 
 def test_solve_with_path_angle_sends_hard_rows_to_the_integrator():
