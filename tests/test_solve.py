@@ -4,7 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import ROD_C, ROD_V, SPHERE_C
+from helpers import ROD_C, ROD_V, SPHERE_C, solve_cases
 
 import jaximpact as ji
 
@@ -161,14 +161,15 @@ def test_frictionless_scene_builds_no_friction_machinery():
 
 
 def test_paths_agree_where_direction_cannot_turn():
-    # planar: closed form against the integrator (all four rules), and 3-D with V_tau- = 0
-    rules = [ji.Newton(0.6), ji.Poisson(0.6), ji.Stronge(0.6), ji.Ivanov(0.6), ji.Ivanov(-0.4)]
-    for rule in rules:
-        a = ji.solve(ROD_C, ROD_V, mu=1.0, rule=rule)
-        b = ji.solve(ROD_C, ROD_V, mu=1.0, rule=rule, method="ode")
-        assert bool(b.used_ode) and not bool(a.used_ode)
-        np.testing.assert_allclose(a.impulse, b.impulse, rtol=1e-9, atol=1e-10)
-        assert abs(float(a.energy_change) - float(b.energy_change)) < 1e-9
+    # planar: the closed form against the integrator, every rule (one batch each: the rules as data;
+    # the rod with rule classes on both paths is in test_reference_problems)
+    rules = [("newton", 0.6), ("poisson", 0.6), ("stronge", 0.6), ("ivanov", 0.6), ("ivanov", -0.4)]
+    cases = [(ROD_C, ROD_V, 1.0, name, k) for name, k in rules]
+    a = solve_cases(cases)
+    b = solve_cases(cases, method="ode")
+    assert np.all(b.used_ode) and not np.any(a.used_ode)
+    np.testing.assert_allclose(a.impulse, b.impulse, rtol=1e-9, atol=1e-10)
+    assert np.all(np.abs(a.energy_change - b.energy_change) < 1e-9)
 
 
 def test_status_enumeration_messages():
