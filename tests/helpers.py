@@ -82,9 +82,9 @@ def random_approach(rng, dim=3, min_normal=0.1):
     return v
 
 
-def turning_cases(n, seed):
-    """`n` random 3-D contacts `(C, V-, mu, rule name, coefficient)` (the rules in turn), then
-    TURN_90 with Newton's e = 0.6 and RESUME with Ivanov's eta = 0.5."""
+def random_turning_cases(n, seed):
+    """`n` random 3-D contacts `(C, V-, mu, rule name, coefficient)`, the rules in turn (Ivanov's
+    eta in [-0.9, 0.95], the others' coefficients in [0.05, 0.95], mu in [0.1, 1.5])."""
     rng = np.random.default_rng(seed)
     out = []
     names = list(RULES)
@@ -97,9 +97,13 @@ def turning_cases(n, seed):
             float(rng.uniform(0.05, 0.95)) if name != "ivanov" else float(rng.uniform(-0.9, 0.95))
         )
         out.append((C, v, mu, name, coef))
-    out.append((*TURN_90, "newton", 0.6))
-    out.append((*RESUME, "ivanov", 0.5))
     return out
+
+
+def turning_cases(n, seed):
+    """`random_turning_cases(n, seed)`, then TURN_90 with Newton's e = 0.6 and RESUME with
+    Ivanov's eta = 0.5."""
+    return random_turning_cases(n, seed) + [(*TURN_90, "newton", 0.6), (*RESUME, "ivanov", 0.5)]
 
 
 # --------------------------------------------------------------------------------------------------

@@ -23,6 +23,7 @@ from helpers import (
     ReferenceTooSlow,
     random_approach,
     random_spd,
+    random_turning_cases,
     reference_solve,
     solve_cases,
     turning_cases,
@@ -108,19 +109,6 @@ def _errors(sol, ref, cases):
     return out
 
 
-def _turning_cases(n, seed, mu_lo=0.1, mu_hi=1.5):
-    rng = np.random.default_rng(seed)
-    names = list(KIND)
-    out = []
-    for i in range(n):
-        C = random_spd(rng)
-        v = random_approach(rng)
-        name = names[i % 4]
-        lo = -0.9 if name == "ivanov" else 0.05
-        out.append((C, v, float(rng.uniform(mu_lo, mu_hi)), name, float(rng.uniform(lo, 0.95))))
-    return out
-
-
 def test_against_the_independent_reference():
     # with a 92-degree swirl into stick and a 3-D resumption
     cases = turning_cases(30, seed=20261213)
@@ -155,7 +143,7 @@ def test_against_the_independent_reference():
 
 
 def test_against_the_integrated_path_on_random_turning_contacts():
-    cases = _turning_cases(BATCH, seed=3)
+    cases = random_turning_cases(BATCH, seed=3)
     sol, hard = _angle(cases)
     ref = solve_cases(cases)
     assert np.all(np.asarray(ref.used_ode))
@@ -231,7 +219,7 @@ def test_near_the_mu_where_the_number_of_rays_changes():
 
 
 def test_unchanged_when_the_capture_angle_varies():
-    cases = _turning_cases(BATCH, seed=8)
+    cases = random_turning_cases(BATCH, seed=8)
     base, hard = _angle(cases)
     scale = np.linalg.norm(base.impulse, axis=1)
     for cap in (1e-5, 1e-7):
@@ -244,7 +232,7 @@ def test_unchanged_when_the_capture_angle_varies():
 
 
 def test_energy_never_above_its_start():
-    cases = _turning_cases(BATCH, seed=9)
+    cases = random_turning_cases(BATCH, seed=9)
     sol, hard = _angle(cases)
     vv = np.array([float(c[1] @ c[1]) for c in cases])
     dissipative = np.array([c[3] != "newton" for c in cases])
@@ -255,7 +243,7 @@ def test_energy_never_above_its_start():
 
 
 def test_gradients_match_finite_differences():
-    cases = _turning_cases(4, seed=12)
+    cases = random_turning_cases(4, seed=12)
     (Cs, vs, mus, kinds, coefs), n = _columns(cases)
     args = [jnp.asarray(x) for x in (Cs, vs, mus, kinds, coefs)]
     gC, gv, gmu, gk = (np.asarray(g) for g in _compiled(grad=True)(*args, AngleOptions()))
@@ -290,7 +278,7 @@ def test_gradients_match_finite_differences():
 
 @pytest.mark.slow  # a program of its own (about 40 s to compile): the slow suite's
 def test_forward_mode_works_with_the_defaults():
-    C, v, mu, name, k = _turning_cases(1, seed=12)[0]
+    C, v, mu, name, k = random_turning_cases(1, seed=12)[0]
 
     def f(mu):
         sol, _ = _one(
@@ -306,7 +294,7 @@ def test_forward_mode_works_with_the_defaults():
 
 def test_float32():
     # float32 against the float64 solve: measured 1e-5 relative to |I|
-    cases = _turning_cases(BATCH, seed=3)
+    cases = random_turning_cases(BATCH, seed=3)
     s64, h64 = _angle(cases)
     s32, h32 = _angle(cases, dtype=jnp.float32)
     assert s32.impulse.dtype == np.float32
