@@ -121,13 +121,10 @@ def _batched_solve(options):
     return jax.jit(jax.vmap(one))
 
 
-def solve_cases(cases, dtype=jnp.float64, **options):
-    """The contacts `cases` (tuples `(C, V-, mu, rule name, coefficient)`) solved as one vmapped
-    batch in `dtype`, as numpy arrays. The rules are data (`RuleSpec`) and the rows are padded to a
-    multiple of `BATCH`, so that every test file that solves contacts of one dimension with the same
-    options shares one compiled program. `options` go to `solve`; the stiff solver is left out
-    unless given (`stiff_solver=None`: traced data would build it beside the explicit one, and the
-    contacts of these tests are well conditioned)."""
+def case_columns(cases):
+    """The contacts `cases` (tuples `(C, V-, mu, rule name, coefficient)`) as numpy columns `(C, V-,
+    mu, kind, coefficient)`, the rows padded (repeated) to a multiple of `BATCH`, and the number of
+    real rows."""
     n = len(cases)
     idx = np.arange(-(-n // BATCH) * BATCH) % n
     columns = (
@@ -137,7 +134,18 @@ def solve_cases(cases, dtype=jnp.float64, **options):
         np.array([KIND[c[3]] for c in cases], np.int32),
         np.array([c[4] for c in cases]),
     )
-    args = [jnp.asarray(x[idx], jnp.int32 if i == 3 else dtype) for i, x in enumerate(columns)]
+    return [x[idx] for x in columns], n
+
+
+def solve_cases(cases, dtype=jnp.float64, **options):
+    """The contacts `cases` (as for `case_columns`) solved as one vmapped batch in `dtype`, as numpy
+    arrays. The rules are data (`RuleSpec`) and the rows are padded to a multiple of `BATCH`, so
+    that every test file that solves contacts of one dimension with the same options shares one
+    compiled program. `options` go to `solve`; the stiff solver is left out unless given
+    (`stiff_solver=None`: traced data would build it beside the explicit one, and the contacts of
+    these tests are well conditioned)."""
+    columns, n = case_columns(cases)
+    args = [jnp.asarray(x, jnp.int32 if i == 3 else dtype) for i, x in enumerate(columns)]
     sol = _batched_solve(tuple(sorted(({"stiff_solver": None} | options).items())))(*args)
     return jax.tree_util.tree_map(lambda x: np.asarray(x)[:n], sol)
 

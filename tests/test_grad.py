@@ -575,11 +575,12 @@ def test_ode_path_gradients():
     assert not np.any(fl[[0, 1, 2, 4], 3]), "the others take the closed form"
 
     # reverse mode: every rule's cases and the never-NaN rows in one call
-    T = np.concatenate([cases[r][0] for r in RULES] + [never_nan_rows_3d()])
+    nan_rows = never_nan_rows_3d()
+    T = np.concatenate([cases[r][0] for r in RULES] + [nan_rows])
     kinds = np.repeat([RULE_KINDS[r.name] for r in RULES], [len(cases[r][0]) for r in RULES])
-    kinds = np.concatenate([kinds, np.full(len(never_nan_rows_3d()), RULE_KINDS["ivanov"])])
+    kinds = np.concatenate([kinds, np.full(len(nan_rows), RULE_KINDS["ivanov"])])
     J_all = reverse(ode_fn(None, "reverse"), T, kinds)
-    assert np.all(np.isfinite(J_all[len(kinds) - len(never_nan_rows_3d()) :]))
+    assert np.all(np.isfinite(J_all[len(T) - len(nan_rows) :]))
     start = 0
     for rule_cls in RULES:
         _, J_fwd, J_fd, _ = cases[rule_cls]

@@ -54,8 +54,9 @@ RULES = [
 ]
 
 
-KINDS = np.array([0, 1, 2, 3, 3, 3])  # the rules of RULES as data (RuleSpec kinds)
-KS = np.array([0.5, 0.5, 0.5, 0.5, -0.5, 0.0])
+# the rules of RULES as data (RuleSpec kinds and coefficients)
+KINDS = np.array([ji.RULE_KINDS[r.name] for r in RULES])
+KS = np.array([float(r.coefficient) for r in RULES])
 # The cases in two groups, each solved in one vmapped call (one compiled program per group and
 # dtype, shared by every case in it: compiling the solve, not running it, is the cost of this file):
 # 3-D contacts and planar ones (closed form). In float64 the 3-D group holds cond(C) = 1e8, which

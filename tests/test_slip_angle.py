@@ -21,6 +21,7 @@ from helpers import (
     RESUME,
     TURN_90,
     ReferenceTooSlow,
+    case_columns,
     random_approach,
     random_spd,
     random_turning_cases,
@@ -63,22 +64,11 @@ def _compiled(grad=False):
     return jax.jit(jax.vmap(jax.grad(energy, argnums=(0, 1, 2, 4)), in_axes=(0, 0, 0, 0, 0, None)))
 
 
-def _pad(*arrays):
-    n = len(arrays[0])
-    assert n <= BATCH
-    idx = np.arange(BATCH) % n
-    return [np.asarray(a)[idx] for a in arrays], n
-
-
 def _columns(cases):
-    """The cases `(C, v, mu, rule name, coefficient)` as columns padded to the compiled batch."""
-    return _pad(
-        np.stack([c[0] for c in cases]),
-        np.stack([c[1] for c in cases]),
-        np.array([c[2] for c in cases]),
-        np.array([KIND[c[3]] for c in cases]),
-        np.array([c[4] for c in cases]),
-    )
+    """The cases as columns padded to the compiled batch (`BATCH` rows)."""
+    columns, n = case_columns(cases)
+    assert len(columns[0]) == BATCH, len(cases)
+    return columns, n
 
 
 def _angle(cases, dtype=jnp.float64, opts=None):
