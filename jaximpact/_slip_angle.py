@@ -93,7 +93,18 @@ class AngleOptions(eqx.Module):
     """Options of the slip-angle quadrature.
 
     - `panels`, `nodes`: Chebyshev-Lobatto panels along the arc and nodes per panel (static).
-    - `place_panels`, `place_nodes`: the same for the first, coarse pass that places the panels.
+        Default (`None`) by dtype: 12 panels of 16 nodes in float64, 4 panels of 16 in float32
+        (16 nodes vectorise well on the CPU: 12 of 16 ran 9 % faster than 10 of 20, which has
+        fewer nodes). Measured on 10,000 random turning contacts against 16 panels of 24: the
+        float64 default within 7e-11 relative to `|I|` (99.9 % of the rows within 1e-11; 2e-10 on
+        the harder random contacts of the tests, which hold it to 1e-9), 10 of
+        20 within 3e-12, 8 of 20 within 8e-10. In
+        float32 more panels buy nothing (against the float64 solve: median 1e-7 and 99.9 % of the
+        rows within 1.3e-6 at 4 of 16, 9e-7 at 8 of 16; the largest errors, 2e-4 at every node
+        count, so they come from float32 rounding, not from the quadrature).
+    - `place_panels`, `place_nodes`: the same for the first, coarse pass that places the panels
+        (default 4 of 8: it only has to equidistribute the density; 6 of 12 gave the same accuracy
+        at a fifth more cost per row).
     - `capture`: the angle to the attracting ray at which the slip is finished along the ray.
     - `grid`: the number of angles on which the rays are bracketed (static).
     - `flag_distance`: a zero of `h` other than the two rays closer than this to the arc (in the
@@ -102,15 +113,30 @@ class AngleOptions(eqx.Module):
     - `grading`: the weight of the nearest complex singularity in the placement of the panels.
     """
 
-    panels: int = eqx.field(static=True, default=10)
-    place_panels: int = eqx.field(static=True, default=6)
-    place_nodes: int = eqx.field(static=True, default=12)
-    nodes: int = eqx.field(static=True, default=20)
+    panels: int | None = eqx.field(static=True, default=None)
+    place_panels: int = eqx.field(static=True, default=4)
+    place_nodes: int = eqx.field(static=True, default=8)
+    nodes: int | None = eqx.field(static=True, default=None)
     grid: int = eqx.field(static=True, default=32)
     capture: float = 1e-6
     flag_distance: float = 0.15
     flag_consistency: float = 1e-9
     grading: float = 4.0
+
+    def __check_init__(self):
+        for name, least in (
+            ("panels", 1),
+            ("nodes", 3),
+            ("place_panels", 1),
+            ("place_nodes", 3),
+            ("grid", 8),
+        ):
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, int) or value < least):
+                raise ValueError(
+                    f"AngleOptions: {name} must be an integer >= {least} (None: the default by "
+                    f"dtype); got {value!r}"
+                )
 
 
 class AngleResult(eqx.Module):
@@ -128,8 +154,11 @@ class AngleResult(eqx.Module):
 
 
 def _state(I, W, Cn, vn):
-    E = jnp.dot(vn, I) + 0.5 * jnp.dot(I, Cn @ I)  # Kelvin (2.5)
-    return jnp.concatenate([I, W[None], E[None], vn + Cn @ I])
+    # in components (as the node values below): under vmap each 3 x 3 product would be a kernel
+    # of its own, inside every root-find iteration
+    V = [vn[j] + Cn[j, 0] * I[0] + Cn[j, 1] * I[1] + Cn[j, 2] * I[2] for j in range(3)]
+    E = 0.5 * (I[0] * (vn[0] + V[0]) + I[1] * (vn[1] + V[1]) + I[2] * (vn[2] + V[2]))  # (2.5)
+    return jnp.concatenate([I, W[None], E[None], jnp.stack(V)])
 
 
 def _to_point(y, iscale, wscale) -> Point:
@@ -165,7 +194,9 @@ def angle_path(
     """
     opts = AngleOptions() if opts is None else opts
     dtype = C.dtype
-    P, N = opts.panels, opts.nodes
+    wide = dtype == jnp.float64
+    P = opts.panels if opts.panels is not None else (12 if wide else 4)
+    N = opts.nodes if opts.nodes is not None else 16
     tn, S, bw = _cheb(N, dtype)
     eps = jnp.finfo(dtype).eps
     # dimensionless units (|V-| = 1, tr(C) / 3 = 1): thresholds relative to the data's own scale
@@ -315,19 +346,24 @@ def angle_path(
     r = r0 * jnp.exp(jnp.minimum(L, lmax))
     rm = r * m
     It1, It2, p = cumint(jnp.stack([-mu * cphi * rm, -mu * sphi * rm, rm]))
-    I = jnp.stack([It1, It2, p], axis=-1)  # (P, N, 3)
-    V = vn + I @ Cn.T
-    W = cumint(V[..., 2] * rm)
-    E = jnp.einsum("...i,i->...", I, vn) + 0.5 * jnp.einsum("...i,...i->...", I, I @ Cn.T)
+    # V (2.3) and Kelvin's E = I . (V- + V) / 2 (2.5) written out in components: under vmap a
+    # product with the row's 3 x 3 matrix is a batched dot of contraction 3, which XLA's CPU runs
+    # as a kernel of its own (measured: 12 % of the solve), where the sums fuse with the nodes'
+    Ic3 = (It1, It2, p)
+    V = [vn[j] + Ic3[0] * Cn[j, 0] + Ic3[1] * Cn[j, 1] + Ic3[2] * Cn[j, 2] for j in range(3)]
+    W = cumint(V[2] * rm)
+    E = 0.5 * sum(Ic3[j] * (vn[j] + V[j]) for j in range(3))
     # what the root finds interpolate: (I, W); V and E follow from I (2.3), (2.5)
-    Z = jnp.concatenate([I, W[..., None]], axis=-1)  # (P, N, 4)
-    Qf = jnp.stack([V[..., 2], r, p, W, E], axis=-1).reshape(P * N, 5)
+    # (the columns stay separate: a stacked copy of every node value is memory traffic that the
+    # root finds, which read one panel, do not need)
+    Z = (It1, It2, p, W)  # each (P, N)
+    Qf = tuple(x.reshape(P * N) for x in (V[2], r, p, W, E))
 
     # hard rows: another zero of h near the arc (near-double ray, or the mu where rays trade
     # places), the quadrature inconsistent with itself (|V_tau| from I against r), a growth of the
     # slip the panels cannot resolve
     near = jnp.minimum(d3, d4)
-    consistency = jnp.max(jnp.abs(safe_norm_rows(V[..., :2]) - r))
+    consistency = jnp.max(jnp.abs(safe_norm_rows(jnp.stack(V[:2], axis=-1)) - r))
     hard = (
         (near < opts.flag_distance)
         | ~(consistency <= jnp.maximum(opts.flag_consistency, 256 * eps))
@@ -343,7 +379,7 @@ def angle_path(
     )
 
     # the ray phase: from the capture point along theta_a, with the first-order correction in delta
-    yc = _state(Z[-1, -1, :3], Z[-1, -1, 3], Cn, vn)
+    yc = _state(jnp.stack([z[-1, -1] for z in Z[:3]]), Z[3][-1, -1], Cn, vn)
     Ic, Wc = yc[:3], yc[3]
     rc = r[-1, -1]
     dc = -sigma * delta * sc[-1, -1]  # phi - phi_a at capture
@@ -400,7 +436,7 @@ def angle_path(
         j = jnp.argmax(up)
         k = j // N
         i = jnp.minimum(j % N, N - 2)
-        vals = Z[k]
+        vals = jnp.stack([z[k] for z in Z], axis=-1)  # the panel's (N, 4) node values
 
         def state_at(t, vals):
             z = _interp(vals, t, tn, bw)
@@ -522,7 +558,7 @@ def angle_batch(
     mu: Float[Array, " n"],
     rule: RuleSpec,
     opts: AngleOptions | None = None,
-    chunk: int = 256,
+    chunk: int = 512,
 ) -> AngleResult:
     """[`angle_path`][] over a batch, computed `chunk` rows at a time.
 

@@ -47,7 +47,8 @@ def _interp(vals: Float[Array, "n k"], t: Scalar, nodes, weights) -> Float[Array
     exact = d == 0
     q = weights / jnp.where(exact, 1.0, d)
     q = jnp.where(jnp.any(exact), exact.astype(vals.dtype), q)
-    return (q @ vals) / jnp.sum(q)
+    # a sum, not a product: under vmap a contraction is a kernel of its own in every iteration
+    return jnp.sum(q[:, None] * vals, axis=0) / jnp.sum(q)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -291,13 +292,15 @@ def _expm1_ratio(z):
 
 def _condition_q(a, q):
     """A milestone condition encoded by the 11-vector `a` (one compiled root find serves every
-    milestone and rule), on `q = (V_n, |V_tau|, p, W, E)` (last axis): linear,
+    milestone and rule), on `q = (V_n, |V_tau|, p, W, E)` (a sequence of five arrays of one
+    shape: node arrays are read where they lie, not stacked into a copy first): linear,
     `a[:5] . q + a[5]`, or (`a[6] = 1`) energetic, `sign(p - p_a) sqrt(F - F_a) - k sqrt(-F_a)` with
     `F = W` (Stronge, anchor `I1`) or `E` (Ivanov, anchor `I0`): the square root of `F - F_a`,
     quadratic at its anchor, is linear there, so the root is simple for every coefficient."""
-    lin = q @ a[:5] + a[5]
-    F = jnp.where(a[9] > 0.5, q[..., 4], q[..., 3])
-    sq = jnp.sign(q[..., 2] - a[7]) * _safe_sqrt_any(jnp.maximum(F - a[8], 0.0))
+    # the sum written out: a product of contraction 5 is a kernel of its own under vmap
+    lin = sum(q[i] * a[i] for i in range(5)) + a[5]
+    F = jnp.where(a[9] > 0.5, q[4], q[3])
+    sq = jnp.sign(q[2] - a[7]) * _safe_sqrt_any(jnp.maximum(F - a[8], 0.0))
     sq = sq - a[10] * safe_sqrt(-a[8])
     return jnp.where(a[6] > 0.5, sq, lin)
 
@@ -310,5 +313,4 @@ def _safe_sqrt_any(x):
 def _condition(a, y):
     """`_condition_q` on the state `y = (I, W, E, V)`."""
     V = y[5:8]
-    q = jnp.stack([V[2], safe_norm(V[:2]), y[2], y[3], y[4]])
-    return _condition_q(a, q)
+    return _condition_q(a, (V[2], safe_norm(V[:2]), y[2], y[3], y[4]))

@@ -221,6 +221,31 @@ def test_unchanged_when_the_capture_angle_varies():
             assert d[ok].max() <= 1e-10, (cap, f, d[ok].max())
 
 
+def test_default_panels_are_converged():
+    # the dtype's default quadrature (float64: 12 panels of 16, placed by a pass of 4 of 8) against
+    # a finer one (16 of 24, placed by 6 of 12; one program for both): measured 7e-11 on the 10,000
+    # rows of the benchmark, 1.9e-10 on these; bound: a tenth of the stated accuracy, rtol 1e-9
+    cases = random_turning_cases(BATCH, seed=9)
+    base, hard = _angle(cases)
+    scale = np.linalg.norm(base.impulse, axis=1)
+    fine = AngleOptions(panels=16, nodes=24, place_panels=6, place_nodes=12)
+    other, hard2 = _angle(cases, opts=fine)
+    ok = ~(hard | hard2)
+    assert ok.mean() >= 0.9
+    for f in ("impulse", "p_end", "p_compression"):
+        d = np.abs(np.asarray(getattr(other, f)) - np.asarray(getattr(base, f)))
+        d = d.reshape(len(cases), -1).max(axis=1) / scale
+        assert d[ok].max() <= 1e-9, (f, d[ok].max())
+
+
+@pytest.mark.parametrize(
+    "field, value", [("panels", 0), ("nodes", 2), ("place_nodes", 1.5), ("grid", 4)]
+)
+def test_angle_options_are_validated(field, value):
+    with pytest.raises(ValueError, match=f"AngleOptions: {field} must be an integer"):
+        AngleOptions(**{field: value})
+
+
 def test_energy_never_above_its_start():
     cases = random_turning_cases(BATCH, seed=9)
     sol, hard = _angle(cases)
