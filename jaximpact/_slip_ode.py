@@ -50,7 +50,7 @@ from ._closed_form import (
 )
 from ._custom_types import Mat, Scalar, Vec
 from ._restitution import RULE_KINDS, RuleSpec
-from ._safe_math import safe_div, safe_norm, safe_sqrt
+from ._safe_math import matvec, safe_div, safe_norm, safe_sqrt
 
 
 class OdeOptions(eqx.Module):
@@ -168,7 +168,9 @@ def _vector_field(s, y, args):
     vt = V[:2]
     w = safe_norm(vt)
     dI = jnp.concatenate([-mu * vt, w[None]])
-    dV = args["C"] @ dI
+    # component sums, not `C @ dI`: under vmap the product is a batched dot, a kernel of its own in
+    # every stage of every step, where the sums fuse with the rest of the vector field
+    dV = matvec(args["C"], dI)
     return jnp.concatenate([dI, (V[2] * w)[None], ((V[2] - mu * w) * w)[None], dV])
 
 
