@@ -173,7 +173,7 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
     if not mode.smoke:  # a reverse-mode diffrax compilation alone exceeds the smoke budget
         C3, v3, _, _ = turning_contacts(n_ode, seed=6)
         jobs["ode"] = (
-            _programs("ode", theta, mode, not mode.quick),
+            _programs("ode", theta, mode, not mode.smoke),
             (theta, jnp.asarray(C3), jnp.asarray(v3)),
         )
 

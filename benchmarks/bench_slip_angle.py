@@ -69,6 +69,41 @@ def _time(call, mode: Mode) -> dict:
     return t
 
 
+def _interleaved(calls: dict, mode: Mode) -> dict:
+    """Median time of each compiled program `calls[key] = (compiled, args)` over interleaved rounds:
+    each round calls every program once (after one warm-up call each). Per program: `median_s`,
+    `iqr_s`, `cpu_s` (the process's CPU time per call, median over the rounds), `rounds`, the load
+    average at the end and the last output."""
+    import os
+    import time
+
+    import jax
+
+    rounds = pick(mode, 2, 15, 31)
+    outs = {k: jax.block_until_ready(c(*a)) for k, (c, a) in calls.items()}
+    wall = {k: [] for k in calls}
+    cpu = {k: [] for k in calls}
+    for _ in range(rounds):
+        for k, (c, a) in calls.items():
+            c0, t0 = time.process_time(), time.perf_counter()
+            outs[k] = jax.block_until_ready(c(*a))
+            wall[k].append(time.perf_counter() - t0)
+            cpu[k].append(time.process_time() - c0)
+    load = os.getloadavg()[0]
+    out = {}
+    for k in calls:
+        q1, med, q3 = np.percentile(wall[k], [25, 50, 75])
+        out[k] = {
+            "median_s": float(med),
+            "iqr_s": float(q3 - q1),
+            "cpu_s": float(np.median(cpu[k])),
+            "rounds": rounds,
+            "load": load,
+            "output": outs[k],
+        }
+    return out
+
+
 def _angle_fn():
     from jaximpact._restitution import RuleSpec
     from jaximpact._slip_angle import angle_path
@@ -85,7 +120,7 @@ def _angle_fn():
     return f
 
 
-CHUNK = 256
+CHUNK = 512
 
 
 def _batch_fn():
@@ -144,52 +179,60 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
     n_ref = pick(mode, 4, 40, 100)
     host = turning_contacts(max(sizes))
 
-    # throughput, float64 and float32, of vmap(angle_path) ("angle") and of angle_batch ("batch")
+    # throughput, float64 and float32, of vmap(angle_path) ("angle") and of angle_batch ("batch"):
+    # every program compiled first, then timed in interleaved rounds (each round calls each program
+    # once), so that a change of this shared machine's load weighs on every rate, and on the
+    # float32 / float64 and N = 1e4 / 1e3 ratios, alike
+    built = {}
     for dtype in ("float64", "float32"):
         for n, (prog, fn) in (
             (n, p) for n in sizes for p in (("angle", _angle_fn), ("batch", _batch_fn))
         ):
             args = tuple(jnp.asarray(x[:n], dtype) for x in host)
             compiled, c = _compile(fn(), *args)
-            t = _time(lambda: compiled(*args), mode)
-            I, hard = t.pop("output")
-            key = f"{prog}_{dtype}_{n}"
-            res["series"][key] = {
-                "n": n,
-                **c,
-                "median_s": t["median_s"],
-                "iqr_s": t["iqr_s"],
-                "cpu_s": t["cpu_s"],
-                "load": t["load"],
-                "impacts_per_s": n / t["median_s"],
-                "impacts_per_cpu_s": n / t["cpu_s"],
-                "hard_rows": int(np.asarray(hard).sum()),
-            }
-            log(
-                f"{key}: {n / t['median_s']:.0f} impacts/s ({n / t['cpu_s']:.0f} per CPU s), "
-                f"compile {c['compile_s']:.1f} s (CPU {c['compile_cpu_s']:.1f} s), "
-                f"hard {int(hard.sum())}, load {t['load']:.1f}"
-            )
-            if prog == "batch":
-                res["series"][key]["chunk"] = CHUNK
-                if dtype == "float64" and n == max(sizes):
-                    kept_batch = compiled
-                continue
+            built[f"{prog}_{dtype}_{n}"] = (compiled, args, c, n)
+    timed = _interleaved({k: (b[0], b[1]) for k, b in built.items()}, mode)
+    for key, (compiled, args, c, n) in built.items():
+        prog, dtype = key.split("_")[:2]
+        t = timed[key]
+        I, hard = t.pop("output")
+        res["series"][key] = {
+            "n": n,
+            **c,
+            "median_s": t["median_s"],
+            "iqr_s": t["iqr_s"],
+            "rounds": t["rounds"],
+            "cpu_s": t["cpu_s"],
+            "load": t["load"],
+            "impacts_per_s": n / t["median_s"],
+            "impacts_per_cpu_s": n / t["cpu_s"],
+            "hard_rows": int(np.asarray(hard).sum()),
+        }
+        log(
+            f"{key}: {n / t['median_s']:.0f} impacts/s ({n / t['cpu_s']:.0f} per CPU s), "
+            f"compile {c['compile_s']:.1f} s (CPU {c['compile_cpu_s']:.1f} s), "
+            f"hard {int(hard.sum())}, load {t['load']:.1f}"
+        )
+        if prog == "batch":
+            res["series"][key]["chunk"] = CHUNK
             if dtype == "float64" and n == max(sizes):
-                kept = (compiled, args)
-                ca = compiled.cost_analysis()
-                ca = ca[0] if isinstance(ca, list) else ca
-                if ca:
-                    res["series"][key]["cost_analysis_per_row"] = {
-                        k: float(ca[k]) / n
-                        for k in ("flops", "transcendentals", "bytes accessed")
-                        if k in ca
-                    }
-            if dtype == "float64" and n == min(sizes):
-                res["angle_impulse_f64"] = np.asarray(I)
-                res["angle_hard_f64"] = np.asarray(hard)
-            if dtype == "float32" and n == min(sizes):
-                res["angle_impulse_f32"] = np.asarray(I)
+                kept_batch = compiled
+            continue
+        if dtype == "float64" and n == max(sizes):
+            kept = (compiled, args)
+            ca = compiled.cost_analysis()
+            ca = ca[0] if isinstance(ca, list) else ca
+            if ca:
+                res["series"][key]["cost_analysis_per_row"] = {
+                    k: float(ca[k]) / n
+                    for k in ("flops", "transcendentals", "bytes accessed")
+                    if k in ca
+                }
+        if dtype == "float64" and n == min(sizes):
+            res["angle_impulse_f64"] = np.asarray(I)
+            res["angle_hard_f64"] = np.asarray(hard)
+        if dtype == "float32" and n == min(sizes):
+            res["angle_impulse_f32"] = np.asarray(I)
 
     # end to end through solve(method="angle") (hard rows integrated), and the diffrax path
     n = min(sizes)

@@ -150,10 +150,10 @@ _ANGLE_PROGRAMS = (
     ("angle_float64_10000", "angle core, float64, N = 1e4"),
     ("angle_float32_1000", "angle core, float32, N = 1e3"),
     ("angle_float32_10000", "angle core, float32, N = 1e4"),
-    ("batch_float64_1000", "`angle_batch` (chunks of 256), float64, N = 1e3"),
-    ("batch_float64_10000", "`angle_batch` (chunks of 256), float64, N = 1e4"),
-    ("batch_float32_1000", "`angle_batch` (chunks of 256), float32, N = 1e3"),
-    ("batch_float32_10000", "`angle_batch` (chunks of 256), float32, N = 1e4"),
+    ("batch_float64_1000", "`angle_batch` (chunks of {chunk}), float64, N = 1e3"),
+    ("batch_float64_10000", "`angle_batch` (chunks of {chunk}), float64, N = 1e4"),
+    ("batch_float32_1000", "`angle_batch` (chunks of {chunk}), float32, N = 1e3"),
+    ("batch_float32_10000", "`angle_batch` (chunks of {chunk}), float32, N = 1e4"),
     ("solve_angle_1000", "`solve(method='angle')` end to end, N = 1e3"),
     ("solve_ode_rtol1e-9_1000", "`solve` (diffrax, rtol 1e-9), N = 1e3"),
     ("scipy_loop_dop853_rtol1e-9", "scipy DOP853 loop, rtol 1e-9"),
@@ -162,7 +162,11 @@ _ANGLE_PROGRAMS = (
 
 def _angle_rows(c: Ctx):
     s = c.r["series"]
-    return [(label, s[key]) for key, label in _ANGLE_PROGRAMS if s.get(key)]
+    return [
+        (label.format(chunk=s[key].get("chunk", "?")), s[key])
+        for key, label in _ANGLE_PROGRAMS
+        if s.get(key)
+    ]
 
 
 def _angle_intro(c: Ctx) -> str:

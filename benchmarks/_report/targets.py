@@ -258,13 +258,13 @@ def _compile(key, label, goal) -> Target:
     )
 
 
-def _grad(key, label, goal_key=None, goal=2) -> Target:
+def _grad(key, label, goal_key=None, goal=2, params="3 parameters") -> Target:
     def shown(c, v):
         cpu = c["cpu"].get(key)
         return f"{v:.2f}" + (f" ({cpu:.2f} in CPU time)" if cpu is not None else "")
 
     return Target(
-        f"gradient / forward, {label}, 3 parameters, {{label}}",
+        f"gradient / forward, {label}, {params}, {{label}}",
         lambda c: c["ratios"].get(key),
         (lambda c: c[goal_key]) if goal_key else goal,
         shown,
@@ -441,6 +441,9 @@ FAMILIES = (
     Family(
         _gradients,
         (
+            # issue 11's forward-mode target is one parameter (`jax.jvp`); `jacfwd` of all three
+            # is held to the same bound
+            _grad("forward_jvp_1", "forward mode", params="one parameter"),
             _grad("forward_jacfwd_3", "forward mode"),
             _grad("reverse_grad_3", "reverse mode", goal_key="rev_goal"),
         ),
@@ -490,7 +493,7 @@ FAMILIES = (
                     )
                 ),
                 "100 k/s",
-                digits=0,
+                digits=2,
             ),
             Target(
                 "slip-angle path error within 10 x rtol (1e-9) of the reference",
