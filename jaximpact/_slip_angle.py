@@ -96,12 +96,11 @@ class AngleOptions(eqx.Module):
         Default (`None`) by dtype: 12 panels of 16 nodes in float64, 4 panels of 16 in float32
         (16 nodes vectorise well on the CPU: 12 of 16 ran 9 % faster than 10 of 20, which has
         fewer nodes). Measured on 10,000 random turning contacts against 16 panels of 24: the
-        float64 default within 7e-11 relative to `|I|` (99.9 % of the rows within 1e-11; 2e-10 on
-        the harder random contacts of the tests, which hold it to 1e-9), 10 of
-        20 within 3e-12, 8 of 20 within 8e-10. In
-        float32 more panels buy nothing (against the float64 solve: median 1e-7 and 99.9 % of the
-        rows within 1.3e-6 at 4 of 16, 9e-7 at 8 of 16; the largest errors, 2e-4 at every node
-        count, so they come from float32 rounding, not from the quadrature).
+        float64 default within 7e-11 relative to `|I|` (99.9 % of the rows within 1e-11; the
+        tests hold it to 1e-9 on their harder random contacts), 10 of 20 within 3e-12, 8 of 20
+        within 8e-10. In float32 more panels buy nothing (against the float64 solve: median 1e-7
+        and 99.9 % of the rows within 1.3e-6 at 4 of 16, 9e-7 at 8 of 16; the largest error,
+        2e-4, is the same at every node count: float32 rounding, not the quadrature).
     - `place_panels`, `place_nodes`: the same for the first, coarse pass that places the panels
         (default 4 of 8: it only has to equidistribute the density; 6 of 12 gave the same accuracy
         at a fifth more cost per row).
@@ -153,11 +152,18 @@ class AngleResult(eqx.Module):
 # Chebyshev-Lobatto panels (constants, built once in float64 with numpy)
 
 
-def _state(I, W, Cn, vn):
-    # in components (as the node values below): under vmap each 3 x 3 product would be a kernel
-    # of its own, inside every root-find iteration
+def _kelvin(I, Cn, vn):
+    """`V = V- + C I` (2.3) and Kelvin's `E = I . (V- + V) / 2` (2.5) from the impulse's three
+    components (scalars or node arrays), written out as sums: under vmap a product with the row's
+    3 x 3 matrix is a batched dot that XLA's CPU runs as a kernel of its own (at the nodes and in
+    every root-find iteration: about a quarter of the solve, measured), where sums fuse."""
     V = [vn[j] + Cn[j, 0] * I[0] + Cn[j, 1] * I[1] + Cn[j, 2] * I[2] for j in range(3)]
-    E = 0.5 * (I[0] * (vn[0] + V[0]) + I[1] * (vn[1] + V[1]) + I[2] * (vn[2] + V[2]))  # (2.5)
+    E = 0.5 * (I[0] * (vn[0] + V[0]) + I[1] * (vn[1] + V[1]) + I[2] * (vn[2] + V[2]))
+    return V, E
+
+
+def _state(I, W, Cn, vn):
+    V, E = _kelvin((I[0], I[1], I[2]), Cn, vn)
     return jnp.concatenate([I, W[None], E[None], jnp.stack(V)])
 
 
@@ -346,13 +352,8 @@ def angle_path(
     r = r0 * jnp.exp(jnp.minimum(L, lmax))
     rm = r * m
     It1, It2, p = cumint(jnp.stack([-mu * cphi * rm, -mu * sphi * rm, rm]))
-    # V (2.3) and Kelvin's E = I . (V- + V) / 2 (2.5) written out in components: under vmap a
-    # product with the row's 3 x 3 matrix is a batched dot of contraction 3, which XLA's CPU runs
-    # as a kernel of its own (measured: 12 % of the solve), where the sums fuse with the nodes'
-    Ic3 = (It1, It2, p)
-    V = [vn[j] + Ic3[0] * Cn[j, 0] + Ic3[1] * Cn[j, 1] + Ic3[2] * Cn[j, 2] for j in range(3)]
+    V, E = _kelvin((It1, It2, p), Cn, vn)
     W = cumint(V[2] * rm)
-    E = 0.5 * sum(Ic3[j] * (vn[j] + V[j]) for j in range(3))
     # what the root finds interpolate: (I, W); V and E follow from I (2.3), (2.5)
     # (the columns stay separate: a stacked copy of every node value is memory traffic that the
     # root finds, which read one panel, do not need)
