@@ -147,14 +147,17 @@ def _kernel_only(kwargs: dict, res, repeats: int = 3) -> dict:
 
 def _first_touch(res) -> dict:
     """The floor of keeping the result: the time to write as many bytes as the kept columns into
-    freshly allocated memory (`np.empty` then a copy from a warm chunk-sized buffer, as the sweep
-    copies each chunk), i.e. first-touch page faults plus the copy, in this process."""
+    freshly allocated memory, allocated as the sweep allocates its columns (`_driver._column`),
+    then a copy from a warm chunk-sized buffer, as the sweep copies each chunk: first-touch page
+    faults plus the copy, in this process."""
     import numpy as np
+
+    from jaximpact._sweep._driver import _column
 
     nbytes = sum(res._data[k].nbytes for k in res.outputs)
     src = np.ones(2**19)
     t0, c0 = time.perf_counter(), time.process_time()
-    dst = np.empty(nbytes // 8)
+    dst = _column((nbytes // 8,), np.float64)
     for i in range(0, dst.size, src.size):
         dst[i : i + src.size] = src[: dst.size - i]
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0

@@ -994,3 +994,18 @@ def test_cli_sweep_compliance_errors(tmp_path, capsys, extra, match):
     err = capsys.readouterr().err.strip()
     assert code == 2, err
     assert match in err and err.startswith("jaximpact sweep: error:") and "\n" not in err
+
+
+def test_result_columns_are_mapped_without_the_huge_page_hint():
+    # large columns: an anonymous mapping viewed as an array (writable, released with the array);
+    # small ones: plain numpy arrays
+    from jaximpact._sweep._driver import _column
+
+    big = _column((1 << 20, 3), np.float32)
+    assert big.shape == (1 << 20, 3) and big.dtype == np.float32 and big.flags.writeable
+    big[:] = 2.0
+    assert float(big[:, 1].sum()) == 2.0 * (1 << 20)
+    assert big.base is not None and not big.flags.owndata
+    small = _column((10,), np.int8)
+    assert small.flags.owndata and small.shape == (10,)
+    assert _column((0, 2), np.float64).shape == (0, 2)

@@ -110,7 +110,8 @@ def sweep_profile(sw) -> str:
     if ft:
         txt += (
             f" Of that, keeping the result is the floor: writing its {ft['bytes_per_row']:.0f} bytes "
-            f"per row into freshly allocated memory (a plain numpy copy, same process) took "
+            f"per row into freshly allocated memory (allocated as the sweep's columns are, "
+            f"without numpy's huge-page hint, then a copy, same process) took "
             f"{ft['ns_per_row']:.1f} ns per row (first-touch page faults)"
         )
         rep = mem.get("repeat")

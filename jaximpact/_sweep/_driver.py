@@ -54,6 +54,7 @@ result, and with `out=` only process 0 writes the file. No scheduler of ours is 
 """
 
 import dataclasses
+import mmap
 import os
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -364,6 +365,22 @@ def _sweep_options(options, solve_options) -> SolveOptions:
         raise ValueError(str(e)) from None
 
 
+def _column(shape: tuple, dtype) -> np.ndarray:
+    """An uninitialised result column. A large one is an anonymous `mmap` viewed as an array,
+    not `np.empty`: numpy advises huge pages (`madvise(MADV_HUGEPAGE)`) for arrays from 4 MiB on,
+    and where the kernel has none free it compacts memory at the first touch of each page. Measured
+    on the 2-core benchmark machine (transparent huge pages in `madvise` mode, none available):
+    writing 1e7 fresh rows of 43 bytes cost 66 to 103 ns per row with the hint, 17 ns without,
+    and the 1e7-row sphere sweep ran at 8 to 14 M rows/s with it, 29 to 31 M rows/s without. The
+    columns are written once, so where huge pages are free they save little. The array keeps its
+    mapping alive and is released with it."""
+    dtype = np.dtype(dtype)
+    nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    if nbytes < 1 << 22:
+        return np.empty(shape, dtype)
+    return np.frombuffer(mmap.mmap(-1, nbytes), dtype).reshape(shape)
+
+
 def _execute(plan: _Plan, programs: _Programs, out_spec: dict, sink, progress) -> dict:
     """The chunk loop. Chunk `i + 1` is dispatched before chunk `i` is fetched (JAX dispatches
     asynchronously), so the devices compute while the host copies a finished chunk into the
@@ -380,7 +397,7 @@ def _execute(plan: _Plan, programs: _Programs, out_spec: dict, sink, progress) -
     index_dtype = programs.index_dtype
     n_in = inputs.n
     n_total = n_in * len(plan.rules)
-    data = {k: np.empty((n_total,) + out_spec[k].shape[1:], out_spec[k].dtype) for k in kept}
+    data = {k: _column((n_total,) + out_spec[k].shape[1:], out_spec[k].dtype) for k in kept}
     c_dev = placement.put_replicated(consts["cf"])
     n_blocks = -(-n_in // chunk)
     jobs = [(ri, b) for ri in range(len(plan.rules)) for b in range(n_blocks)]
