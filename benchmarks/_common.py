@@ -289,6 +289,54 @@ def time_call(
     }
 
 
+def time_interleaved(calls: dict, mode: Mode, reps: int, budget_s: float) -> dict[str, Any]:
+    """Median times of compiled programs `calls[key] = (compiled, args)`, measured in interleaved
+    rounds: each round times every program once (`number` calls in a row, enough to last
+    `mode.min_repeat_s`), so that a change of the machine's load during the measurement weighs on
+    all of them alike. At most `reps` rounds, fewer where they would exceed `budget_s`.
+
+    Returns `{"programs": {key: {"warmup_s", "number", "median_s", "min_s", "max_s", "iqr_s",
+    "cpu_median_s", "repeats", "output"}}, "rounds", "loadavg_start", "loadavg_end"}`: CPU time is
+    the process's (all threads) per call, the output the last call's."""
+    out = {}
+    for k, (c, args) in calls.items():
+        t0 = time.perf_counter()
+        res = block(c(*args))  # warm-up
+        warm = time.perf_counter() - t0
+        number = max(1, int(mode.min_repeat_s / max(warm, 1e-6)))
+        out[k] = {"warmup_s": warm, "number": number, "output": res, "ts": [], "cs": []}
+    per_round = sum(o["warmup_s"] * o["number"] for o in out.values())
+    rounds = max(1, min(reps, int(budget_s / max(per_round, 1e-9))))
+    load_start = os.getloadavg()
+    for _ in range(rounds):
+        for k, (c, args) in calls.items():
+            o = out[k]
+            t0, c0 = time.perf_counter(), time.process_time()
+            for _ in range(o["number"]):
+                res = c(*args)
+            o["output"] = block(res)
+            o["ts"].append((time.perf_counter() - t0) / o["number"])
+            o["cs"].append((time.process_time() - c0) / o["number"])
+    load_end = os.getloadavg()
+    for o in out.values():
+        ts, cs = np.asarray(o.pop("ts")), np.asarray(o.pop("cs"))
+        q1, q3 = np.percentile(ts, [25, 75])
+        o.update(
+            median_s=float(np.median(ts)),
+            min_s=float(ts.min()),
+            max_s=float(ts.max()),
+            iqr_s=float(q3 - q1),
+            cpu_median_s=float(np.median(cs)),
+            repeats=len(ts),
+        )
+    return {
+        "programs": out,
+        "rounds": rounds,
+        "loadavg_start": list(load_start),
+        "loadavg_end": list(load_end),
+    }
+
+
 def entry_ops(hlo: str) -> dict:
     """The top-level operations of a compiled program's entry computation (each top-level fusion or
     `dot` writes an intermediate array to memory)."""

@@ -28,6 +28,7 @@ from _common import (
     pick,
     planar_contacts,
     program_stats,
+    time_interleaved,
     turning_contacts,
 )
 
@@ -78,53 +79,15 @@ def _programs(kind: str, theta, mode: Mode, with_jvp: bool) -> dict:
 
 
 def _measure(progs: dict, built: dict, kind: str, args: tuple, mode: Mode, reps: int) -> dict:
-    import os
-    import time
-
-    import jax
-
-    compiled, out, outs = {}, {}, {}
+    budget = {"smoke": 2.0, "quick": 10.0, "full": 120.0}[mode.name]
+    timed = time_interleaved({k: (built[(kind, k)][0], args) for k in progs}, mode, reps, budget)
+    out, outs = {}, {}
     for k in progs:
         c, tc = built[(kind, k)]
-        t0 = time.perf_counter()
-        outs[k] = jax.block_until_ready(c(*args))  # warm-up
-        warm = time.perf_counter() - t0
-        number = max(1, int(mode.min_repeat_s / max(warm, 1e-6)))
-        compiled[k] = c
-        out[k] = {
-            "compile_s": tc,
-            "warmup_s": warm,
-            "number": number,
-            "program": program_stats(c),
-            "samples": [],
-            "cpu_samples": [],
-        }
-    # interleaved rounds: each round times every program once, so that a change in the machine's load
-    # during the measurement affects all of them alike
-    budget = {"smoke": 2.0, "quick": 10.0, "full": 120.0}[mode.name]
-    per_round = sum(o["warmup_s"] * o["number"] for o in out.values())
-    rounds = max(1, min(reps, int(budget / max(per_round, 1e-9))))
-    load_start = os.getloadavg()
-    for _ in range(rounds):
-        for k, c in compiled.items():
-            n = out[k]["number"]
-            t0, c0 = time.perf_counter(), time.process_time()
-            for _ in range(n):
-                r = c(*args)
-            jax.block_until_ready(r)
-            out[k]["samples"].append((time.perf_counter() - t0) / n)
-            out[k]["cpu_samples"].append((time.process_time() - c0) / n)
-    load_end = os.getloadavg()
-    for o in out.values():
-        ts = np.asarray(o.pop("samples"))
-        cs = np.asarray(o.pop("cpu_samples"))
-        o.update(
-            median_s=float(np.median(ts)),
-            min_s=float(ts.min()),
-            max_s=float(ts.max()),
-            cpu_median_s=float(np.median(cs)),
-            repeats=len(ts),
-        )
+        t = timed["programs"][k]
+        outs[k] = t.pop("output")
+        out[k] = {"compile_s": tc, "program": program_stats(c), **t}
+    load_start, load_end, rounds = timed["loadavg_start"], timed["loadavg_end"], timed["rounds"]
     base = out["forward"]["median_s"]
     ratios = {k: v_["median_s"] / base for k, v_ in out.items() if k != "forward"}
     # the same ratios in CPU time (both cores' work: a program that uses one core while another
@@ -137,8 +100,8 @@ def _measure(progs: dict, built: dict, kind: str, args: tuple, mode: Mode, reps:
         "timings": out,
         "ratios": ratios,
         "cpu_ratios": cpu_ratios,
-        "loadavg_start": list(load_start),
-        "loadavg_end": list(load_end),
+        "loadavg_start": load_start,
+        "loadavg_end": load_end,
         "loss": float(outs["forward"]),
         "grad": g_rev.tolist(),
         "fwd_rev_rel_diff": agree,

@@ -29,6 +29,7 @@ from _common import (
     reference_rows,
     save_json,
     time_call,
+    time_interleaved,
     turning_contacts,
 )
 
@@ -67,41 +68,6 @@ def _time(call, mode: Mode) -> dict:
     t["cpu_s"] = (time.process_time() - c0) / calls[0]
     t["load"] = os.getloadavg()[0]
     return t
-
-
-def _interleaved(calls: dict, mode: Mode) -> dict:
-    """Median time of each compiled program `calls[key] = (compiled, args)` over interleaved rounds:
-    each round calls every program once (after one warm-up call each). Per program: `median_s`,
-    `iqr_s`, `cpu_s` (the process's CPU time per call, median over the rounds), `rounds`, the load
-    average at the end and the last output."""
-    import os
-    import time
-
-    import jax
-
-    rounds = pick(mode, 2, 15, 31)
-    outs = {k: jax.block_until_ready(c(*a)) for k, (c, a) in calls.items()}
-    wall = {k: [] for k in calls}
-    cpu = {k: [] for k in calls}
-    for _ in range(rounds):
-        for k, (c, a) in calls.items():
-            c0, t0 = time.process_time(), time.perf_counter()
-            outs[k] = jax.block_until_ready(c(*a))
-            wall[k].append(time.perf_counter() - t0)
-            cpu[k].append(time.process_time() - c0)
-    load = os.getloadavg()[0]
-    out = {}
-    for k in calls:
-        q1, med, q3 = np.percentile(wall[k], [25, 50, 75])
-        out[k] = {
-            "median_s": float(med),
-            "iqr_s": float(q3 - q1),
-            "cpu_s": float(np.median(cpu[k])),
-            "rounds": rounds,
-            "load": load,
-            "output": outs[k],
-        }
-    return out
 
 
 def _angle_fn():
@@ -191,27 +157,31 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
             args = tuple(jnp.asarray(x[:n], dtype) for x in host)
             compiled, c = _compile(fn(), *args)
             built[f"{prog}_{dtype}_{n}"] = (compiled, args, c, n)
-    timed = _interleaved({k: (b[0], b[1]) for k, b in built.items()}, mode)
+    timed = time_interleaved(
+        {k: (b[0], b[1]) for k, b in built.items()}, mode, pick(mode, 2, 15, 31), 60.0
+    )
+    load = timed["loadavg_end"][0]
     for key, (compiled, args, c, n) in built.items():
         prog, dtype = key.split("_")[:2]
-        t = timed[key]
+        t = timed["programs"][key]
         I, hard = t.pop("output")
         res["series"][key] = {
             "n": n,
             **c,
             "median_s": t["median_s"],
             "iqr_s": t["iqr_s"],
-            "rounds": t["rounds"],
-            "cpu_s": t["cpu_s"],
-            "load": t["load"],
+            "rounds": timed["rounds"],
+            "number": t["number"],
+            "cpu_s": t["cpu_median_s"],
+            "load": load,
             "impacts_per_s": n / t["median_s"],
-            "impacts_per_cpu_s": n / t["cpu_s"],
+            "impacts_per_cpu_s": n / t["cpu_median_s"],
             "hard_rows": int(np.asarray(hard).sum()),
         }
         log(
-            f"{key}: {n / t['median_s']:.0f} impacts/s ({n / t['cpu_s']:.0f} per CPU s), "
+            f"{key}: {n / t['median_s']:.0f} impacts/s ({n / t['cpu_median_s']:.0f} per CPU s), "
             f"compile {c['compile_s']:.1f} s (CPU {c['compile_cpu_s']:.1f} s), "
-            f"hard {int(hard.sum())}, load {t['load']:.1f}"
+            f"hard {int(hard.sum())}, load {load:.1f}"
         )
         if prog == "batch":
             res["series"][key]["chunk"] = CHUNK
