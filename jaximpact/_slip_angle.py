@@ -83,6 +83,7 @@ from ._slip_angle_numerics import (
     _materialise,
     _materialise_nodes,
     _ray_offset,
+    _safe_sqrt_any,
     _sincos,
     _u_singularity,
 )
@@ -364,7 +365,7 @@ def angle_path(
     # places), the quadrature inconsistent with itself (|V_tau| from I against r), a growth of the
     # slip the panels cannot resolve
     near = jnp.minimum(d3, d4)
-    consistency = jnp.max(jnp.abs(safe_norm_rows(jnp.stack(V[:2], axis=-1)) - r))
+    consistency = jnp.max(jnp.abs(_safe_sqrt_any(V[0] * V[0] + V[1] * V[1]) - r))
     hard = (
         (near < opts.flag_distance)
         | ~(consistency <= jnp.maximum(opts.flag_consistency, 256 * eps))
@@ -545,12 +546,6 @@ def _det3(M):
         - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
         + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0])
     )
-
-
-def safe_norm_rows(x: Float[Array, "... 2"]) -> Float[Array, "..."]:
-    n2 = jnp.sum(x * x, axis=-1)
-    pos = n2 > 0
-    return jnp.where(pos, jnp.sqrt(jnp.where(pos, n2, 1.0)), 0.0)
 
 
 def angle_batch(
