@@ -220,7 +220,7 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
         t_ode = {"note": "the plain N-row batch of bench_batch_tail (same rows, same program)"}
         solver = tail["solver"]
     else:
-        g = jax.vmap(ode_fn(solver, traced=False, rtol=rtol))
+        g = jax.vmap(ode_fn(solver, traced=False, rtol=rtol, method="ode"))
         args = tuple(jnp.asarray(x) for x in (C, v, mu, e))
         t_ode, out = bench_jit(g, args, mode, repeats=pick(mode, 2, 3, 5))
         I_ode = np.asarray(out[0])

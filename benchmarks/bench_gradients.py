@@ -42,7 +42,9 @@ def _loss_fn(kind: str, adjoint=None):
 
     from jaximpact import Newton, solve
 
-    kw = {} if kind == "closed_form" else {"rtol": RTOL}
+    # the ODE path is the diffrax integration (`method="ode"`: at rtol 1e-9 the default `solve`
+    # would take the slip angle, whose gradients bench_slip_angle measures)
+    kw = {} if kind == "closed_form" else {"rtol": RTOL, "method": "ode"}
     if adjoint is not None:
         kw["adjoint"] = adjoint
 

@@ -3,11 +3,12 @@ throughput, compile times, gradient cost, float32, accuracy; measured side by si
 
 - throughput: `jit(vmap(angle_path))` over N random turning contacts (`turning_contacts`, Newton's
   rule), float64 and float32, at N = 1e3 and 1e4; the rows it flags hard are counted (they go to the
-  integrator in `solve(..., method="angle")`, which is timed too, end to end);
-- the diffrax path (`solve` default, rtol 1e-9 as in the other benchmarks) on the same rows at
-  N = 1e3, in the same process, for the speed-up;
+  integrator);
+- end to end: the default `solve` at rtol 1e-9 (`method="auto"`: this path, its hard rows gathered
+  and integrated) at N = 1e3 and 1e4, and the diffrax path (`method="ode"`) at N = 1e3;
 - gradients: the loss `sum |I|^2` over the batch, forward, reverse mode in `(mu, e)` and forward
-  mode (`jax.jvp`, one tangent), ratios to the forward solve; each program's compile time;
+  mode (`jax.jvp`, one tangent), ratios to the forward solve; each program's compile time; through
+  the angle core and through the default `solve`;
 - accuracy: the impulse against the independent scipy reference (`reference_rows`), relative to `|I|`.
 
 Run: `python benchmarks/bench_slip_angle.py [smoke|quick|full]`; writes `results/cpu/slip_angle.json`.
@@ -119,16 +120,25 @@ def _solve_fn(path: str, rtol=None):
     return f
 
 
-def _loss_fn():
+def _loss_fn(default: bool = False):
+    """`sum |I|^2` over the batch as a function of `(mu, e)`: through `angle_path` (the core), or
+    (`default`) through the default `solve` at rtol 1e-9."""
     import jax
     import jax.numpy as jnp
 
+    from jaximpact import Newton, solve
     from jaximpact._restitution import RuleSpec
     from jaximpact._slip_angle import angle_path
 
+    def impulse(C, v, mu, e):
+        if default:
+            sol = solve(C, v, mu=mu, rule=Newton(e), throw=False, rtol=1e-9, atol=1e-11)
+            return sol.impulse
+        return angle_path(C, v, mu, RuleSpec(0, e)).path.end.I
+
     def loss(theta, C, v):
         mu, e = theta[0], theta[1]
-        I = jax.vmap(lambda C, v: angle_path(C, v, mu, RuleSpec(0, e)).path.end.I)(C, v)
+        I = jax.vmap(lambda C, v: impulse(C, v, mu, e))(C, v)
         return jnp.sum(I * I)
 
     return loss
@@ -204,13 +214,14 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
         if dtype == "float32" and n == min(sizes):
             res["angle_impulse_f32"] = np.asarray(I)
 
-    # end to end through solve(method="angle") (hard rows integrated), and the diffrax path
-    n = min(sizes)
-    args = tuple(jnp.asarray(x[:n]) for x in host)
-    for key, fn in (
-        ("solve_angle", _solve_fn("angle")),
-        ("solve_ode_rtol1e-9", _solve_fn("auto", 1e-9)),
+    # end to end through the default `solve` at rtol 1e-9 (the slip angle; its hard rows gathered and
+    # integrated) at both sizes, and the diffrax path (`method="ode"`) at the small one
+    for key, fn, n in (
+        ("solve_default_rtol1e-9", _solve_fn("auto", 1e-9), min(sizes)),
+        ("solve_default_rtol1e-9", _solve_fn("auto", 1e-9), max(sizes)),
+        ("solve_ode_rtol1e-9", _solve_fn("ode", 1e-9), min(sizes)),
     ):
+        args = tuple(jnp.asarray(x[:n]) for x in host)
         compiled, c = _compile(fn, *args)
         t = _time(lambda: compiled(*args), mode)
         I, used = t.pop("output")
@@ -223,6 +234,8 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
             "impacts_per_s": n / t["median_s"],
             "integrated_rows": int(np.asarray(used).sum()),
         }
+        if key.startswith("solve_default") and n == min(sizes):
+            res["default_impulse_f64"] = np.asarray(I)
         log(f"{key}_{n}: {n / t['median_s']:.0f} impacts/s, compile {c['compile_s']:.1f} s")
 
     # gradients
@@ -254,6 +267,34 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
             f"(CPU {c['compile_cpu_s']:.1f} s)"
         )
     res["gradient_ratios"] = {
+        "reverse_over_forward": times["reverse"] / times["forward"],
+        "forward_mode_over_forward": times["forward_mode"] / times["forward"],
+    }
+    # the same loss through the default `solve` (rtol 1e-9): the hard rows' derivatives by forward
+    # mode through the integrator (`_gather`)
+    loss = _loss_fn(default=True)
+    progs = {
+        "forward": loss,
+        "reverse": jax.grad(loss),
+        "forward_mode": lambda th, C, v: jax.jvp(lambda t: loss(t, C, v), (th,), (tangent,)),
+    }
+    times = {}
+    for key, fn in progs.items():
+        compiled, c = _compile(fn, theta, C, v)
+        t = _time(lambda compiled=compiled: compiled(theta, C, v), mode)
+        t.pop("output")
+        times[key] = t["median_s"]
+        res["series"][f"grad_default_{key}_{n}"] = {
+            **c,
+            "median_s": t["median_s"],
+            "cpu_s": t["cpu_s"],
+            "load": t["load"],
+        }
+        log(
+            f"grad (default solve) {key}: {t['median_s'] * 1e3:.1f} ms, compile "
+            f"{c['compile_s']:.1f} s (CPU {c['compile_cpu_s']:.1f} s)"
+        )
+    res["default_gradient_ratios"] = {
         "reverse_over_forward": times["reverse"] / times["forward"],
         "forward_mode_over_forward": times["forward_mode"] / times["forward"],
     }
@@ -302,6 +343,7 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
     rows = ref["rows"]
     rows = rows[rows < len(res["angle_impulse_f64"])]
     I = res.pop("angle_impulse_f64")[rows]
+    I_default = res.pop("default_impulse_f64")[rows]
     I32 = res.pop("angle_impulse_f32")[rows]
     hard = res.pop("angle_hard_f64")[rows]
     R = ref["impulse"][: len(rows)]
@@ -314,6 +356,7 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
         "max_rel_err_f64_unflagged": float(err[~hard].max()),
         "median_rel_err_f64": float(np.median(err)),
         "max_rel_err_f32_unflagged": float(err32[~hard].max()),
+        "max_rel_err_default_f64": float((np.abs(I_default - R).max(axis=1) / scale).max()),
         "reference_s_per_impact": ref["s_per_impact"],
     }
     s = res["series"]
@@ -337,7 +380,16 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
             "angle_f64_bracket_impacts_per_cpu_s"
         ]
         / s["scipy_loop_dop853_rtol1e-9"]["impacts_per_cpu_s"],
-        "solve_angle_over_scipy_loop": s[f"solve_angle_{min(sizes)}"]["impacts_per_s"] / scipy_rate,
+        "solve_default_over_scipy_loop": s[f"solve_default_rtol1e-9_{big}"]["impacts_per_s"]
+        / scipy_rate,
+        "solve_default_over_ode_at_n_small": s[f"solve_default_rtol1e-9_{min(sizes)}"][
+            "impacts_per_s"
+        ]
+        / s[f"solve_ode_rtol1e-9_{min(sizes)}"]["impacts_per_s"],
+        "solve_default_cost_per_impact_big_over_small": s[f"solve_default_rtol1e-9_{min(sizes)}"][
+            "impacts_per_s"
+        ]
+        / s[f"solve_default_rtol1e-9_{big}"]["impacts_per_s"],
         "f32_over_f64": s[f"angle_float32_{big}"]["impacts_per_s"]
         / s[f"angle_float64_{big}"]["impacts_per_s"],
         "cost_per_impact_big_over_small": s[f"angle_float64_{min(sizes)}"]["impacts_per_s"]

@@ -82,17 +82,25 @@ class SolveOptions(eqx.Module):
     - `stick_tol`: the slip speed, relative to `|V-|`, below which a rigid slip phase is closed
         analytically (default `10 rtol`, never below `100 atol`). Data. Not used by a compliant
         contact.
-    - `method`: `"auto"` (the cheapest exact path), `"closed_form"` (treat the slip direction as
-        fixed: exact only where it cannot turn), `"ode"` (integrate every slip phase, planar ones
-        included) or `"angle"` (as `"auto"`, a turning 3-D slip phase solved loop-free in the slip
-        angle; the rows it flags as hard are integrated). Static. A compliant contact is always
-        integrated in time and takes only `"auto"`.
+    - `method`: `"auto"` (the cheapest path that meets `rtol`), `"closed_form"` (treat the slip
+        direction as fixed: exact only where it cannot turn), `"ode"` (integrate every slip phase,
+        planar ones included) or `"angle"` (a turning 3-D slip phase solved loop-free in the slip
+        angle; the rows it flags as hard, about 1 in 100 random contacts, are integrated, gathered
+        into blocks of 64 under `jax.vmap` so that the integration runs over them only). `"auto"`
+        takes the closed form where the slip direction cannot turn, and for a turning 3-D slip
+        `"angle"` where the rtol asked for is no tighter than its accuracy (`rtol >= 1e-10` in
+        float64, `>= 1e-5` in float32, a concrete number), else the integration (so at the
+        float64 default rtol of 1e-11, and at a traced rtol, the diffrax path). Static. A
+        compliant contact is always integrated in time and takes only `"auto"`.
     - `stiff_solver`: the implicit solver used instead of `solver` when `C` is ill-conditioned
         (`cond(C) > 1e5`); `None` never switches. Default `diffrax.Kvaerno5()`. Not used by a
         compliant contact.
     - `adjoint`: the diffrax adjoint of the integration. Default (`None`): `ForwardMode` when the
         inputs are differentiated in forward mode only, else `RecursiveCheckpointAdjoint` (see
-        [`jaximpact.solve`][]).
+        [`jaximpact.solve`][]). The rows that the slip-angle path (`"angle"`, or `"auto"` at an
+        rtol it meets) hands to the integrator are differentiated in forward mode whatever the
+        adjoint: their Jacobian in the inputs being differentiated, applied as a linear map, so
+        that every order of `jit`, `vmap`, `jvp` and `grad` works (`jaximpact/_gather.py`).
     - `max_phases`: the most loading/unloading and stick/slip phases of a compliant contact
         (static: the length of its scan). Not used by the rigid model.
 

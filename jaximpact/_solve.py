@@ -19,6 +19,7 @@ from ._closed_form import (
     hand_derived,
     turn_rate,
 )
+from ._gather import gathered
 from ._options import _KVAERNO5, METHODS, Method, SolveOptions, options_from
 from ._restitution import (
     RULE_KINDS,
@@ -324,6 +325,8 @@ def solve(
         else eqx.tree_at(lambda o: o.solver, opts, stiff_solver, is_leaf=lambda x: x is None)
     )
 
+    if path == "auto" and C.shape[0] == 3 and muv is not None and _angle_is_accurate(rtol, dtype):
+        path = "angle"
     concrete = all(_is_concrete(x) for x in (C, v, k) + (() if muv is None else (muv,)))
     if throw and concrete:
         _raise_eagerly(C, v, muv, k, lo, hi, rule)
@@ -515,6 +518,22 @@ def _solve_rows(C, v, muv, spec, lo, hi, rtol, opts, opts_stiff, path, stiff_mod
 
 STIFF_CONDITION = 1e5
 
+# The loop-free slip-angle path's accuracy (relative, impulse), within 10 x rtol from these rtol on:
+# float64 at most 1.9e-10 on the tests' random turning contacts (7e-11 on the benchmark's), float32
+# 1.5e-6 on 99.9 % of them (`tests/test_slip_angle.py`). `method="auto"` takes it where the rtol asked
+# for is no tighter; the diffrax path otherwise.
+ANGLE_RTOL = {"float64": 1e-10, "float32": 1e-5}
+
+
+def _angle_is_accurate(rtol, dtype) -> bool:
+    """Whether `method="auto"` may solve a turning 3-D slip by the slip angle at the rtol asked for
+    (`None`: the dtype's default; a traced rtol: no, the integration meets any)."""
+    if rtol is None:
+        rtol = default_tolerances(dtype)["rtol"]
+    if not _is_concrete(rtol):
+        return False
+    return float(rtol) >= ANGLE_RTOL[jnp.dtype(dtype).name]
+
 
 def _finite_result(sol: Solution):
     """Whether every value of a solved row that must be finite is (p_stick and the coefficients may
@@ -564,13 +583,10 @@ def _solve_path(C, v, mu, rule, opts, choice, opts_stiff, stiff_mode, end_impuls
     # data only the branch needed is built; traced (jit, vmap) both are, each zero-length on the rows
     # that do not need it.
     pick = lambda c, a, b: jax.tree_util.tree_map(lambda x, y: jnp.where(c, x, y), a, b)  # noqa: E731
-    angle = None
     if choice == "angle":
         # The loop-free solve on every turning row (the others get a safe turning stand-in, so that
-        # nothing they compute is NaN); the rows it flags as hard are integrated below. Under vmap the
-        # integration still runs over the whole batch (inactive rows take no steps, but each loop
-        # iteration costs every row): gathering the hard rows into a small padded batch would avoid
-        # that.
+        # nothing they compute is NaN); the rows it flags as hard are integrated, gathered into
+        # small blocks under vmap (`_gather`), so that the integration's loop runs over them only.
         C_safe = jnp.eye(3, dtype=C.dtype).at[0, 2].set(0.3).at[2, 0].set(0.3).at[0, 1].set(0.2)
         C_safe = C_safe.at[1, 0].set(0.2)
         v_safe = jnp.asarray([1.0, 0.3, -1.0], C.dtype)
@@ -581,30 +597,68 @@ def _solve_path(C, v, mu, rule, opts, choice, opts_stiff, stiff_mode, end_impuls
             rule,
             AngleOptions(),
         )
-        angle = res.path
-        hard = res.hard
-        ode_rows = use & hard
-    else:
-        ode_rows = use
-    if stiff_mode != "both":
-        o = opts_stiff if stiff_mode == "stiff" else opts
-        op, steps, failed = ode_path(C3, v3, mu, rule, o, active=ode_rows)
-    else:
-        eig = jnp.linalg.eigvalsh(jax.lax.stop_gradient(C))
-        stiff = eig[-1] > STIFF_CONDITION * jnp.abs(eig[0])
-        op1, steps1, failed1 = ode_path(C3, v3, mu, rule, opts, active=ode_rows & ~stiff)
-        op2, steps2, failed2 = ode_path(C3, v3, mu, rule, opts_stiff, active=ode_rows & stiff)
-        op = jax.tree_util.tree_map(lambda a, b: jnp.where(stiff, b, a), op1, op2)
-        steps = jnp.where(stiff, steps2, steps1)
-        failed = jnp.where(stiff, failed2, failed1)
-    if angle is not None:
-        op = pick(ode_rows, op, angle)
+        ode_rows = use & res.hard
+        op, steps, failed = _integrate_gathered(
+            C3, v3, mu, rule, opts, opts_stiff, stiff_mode, ode_rows
+        )
+        op = pick(ode_rows, op, res.path)
         steps = jnp.where(ode_rows, steps, 0)
         failed = jnp.where(ode_rows, failed, 0)
         return pick(use, op, cf), steps, failed, ode_rows
+    op, steps, failed = _integrate(C3, v3, mu, rule, opts, opts_stiff, stiff_mode, use)
     if dim == 2:
         op = _project_planar(op)
     return pick(use, op, cf), jnp.where(use, steps, 0), jnp.where(use, failed, 0), use
+
+
+def _integrate(C, v, mu, rule, opts, opts_stiff, stiff_mode, active):
+    """The slip phase integrated (`ode_path`) with the explicit solver, the stiff one, or (traced `C`,
+    `stiff_mode == "both"`) each on the rows that need it."""
+    if stiff_mode != "both":
+        o = opts_stiff if stiff_mode == "stiff" else opts
+        return ode_path(C, v, mu, rule, o, active=active)
+    eig = jnp.linalg.eigvalsh(jax.lax.stop_gradient(C))
+    stiff = eig[-1] > STIFF_CONDITION * jnp.abs(eig[0])
+    op1, steps1, failed1 = ode_path(C, v, mu, rule, opts, active=active & ~stiff)
+    op2, steps2, failed2 = ode_path(C, v, mu, rule, opts_stiff, active=active & stiff)
+    op = jax.tree_util.tree_map(lambda a, b: jnp.where(stiff, b, a), op1, op2)
+    return op, jnp.where(stiff, steps2, steps1), jnp.where(stiff, failed2, failed1)
+
+
+def _integrate_gathered(C, v, mu, rule, opts, opts_stiff, stiff_mode, active):
+    """`_integrate` on the `active` rows only: under `vmap` they are gathered into blocks (`_gather`),
+    and the derivatives are taken in forward mode (diffrax's `ForwardMode`) whichever mode the
+    caller differentiates in. With `stiff_mode == "both"` the explicit and the stiff solver each
+    get the rows that need them, gathered apart (a block of neither solver runs)."""
+    if stiff_mode == "both":
+        eig = jnp.linalg.eigvalsh(jax.lax.stop_gradient(C))
+        stiff = eig[-1] > STIFF_CONDITION * jnp.abs(eig[0])
+        a = _integrate_gathered(C, v, mu, rule, opts, opts_stiff, "explicit", active & ~stiff)
+        b = _integrate_gathered(C, v, mu, rule, opts, opts_stiff, "stiff", active & stiff)
+        return jax.tree_util.tree_map(lambda x, y: jnp.where(stiff, y, x), a, b)
+    # The options' arrays (tolerances) travel as arguments: a custom_vmap function must not close
+    # over the tracers of an enclosing jit.
+    dyn, static = eqx.partition((opts, opts_stiff), eqx.is_array)
+
+    def row(active, diff, nondiff, *, forward):
+        C, v, mu, k = diff
+        kind, dyn_row = nondiff
+        o, o_stiff = eqx.combine(dyn_row, static)
+        if forward:
+            fwd = dfx.ForwardMode()
+            o = eqx.tree_at(lambda x: x.adjoint, o, fwd)
+            if o_stiff is not None:
+                o_stiff = eqx.tree_at(lambda x: x.adjoint, o_stiff, fwd)
+        path, steps, failed = _integrate(
+            C, v, mu, RuleSpec(kind, k), o, o_stiff, stiff_mode, active
+        )
+        out = (path.I1, path.I0, path.end, path.p_stick)
+        return out, (path.can_stick, steps, failed)
+
+    (I1, I0, end, p_stick), (can_stick, steps, failed) = gathered(row)(
+        active, (C, v, mu, rule.k), (rule.kind, dyn)
+    )
+    return Path(I1, I0, end, p_stick, can_stick), steps, failed
 
 
 def _embed_planar(C, v):

@@ -6,7 +6,7 @@ the number of invariant directions changes, and the hard cases; its gradients ag
 differences; float32 against float64.
 
 The stated accuracy is 10 x 1e-9 relative to `|I|` (and `|V-|^2 |I|` for energies) on the rows it does
-not flag as hard; the flagged rows go to the integrator (`solve(..., method="angle")`).
+not flag as hard; the flagged rows go to the integrator (`solve(..., method="angle")`, and `method="auto"` from rtol 1e-10 on).
 
 Every batch here has `BATCH` rows (padded), so that each compiled program serves every test."""
 
@@ -323,9 +323,11 @@ def test_float32():
 
 
 def test_solve_with_path_angle_equals_the_integrated_path():
-    # the 92-degree turn into stick and the 3-D resumption: the same impulse and regime
+    # the 92-degree turn into stick and the 3-D resumption: the same impulse and regime through the
+    # default method at rtol 1e-9 (the slip angle) as integrated at the default rtol
     cases = [(*TURN_90, "newton", 0.6), (*RESUME, "ivanov", 0.5)]
-    a = solve_cases(cases, method="angle")
+    a = solve_cases(cases, rtol=1e-9, atol=1e-11)
+    assert not np.any(a.used_ode)
     b = solve_cases(cases)
     assert np.all(a.ok) and np.all(b.ok)
     scale = np.linalg.norm(b.impulse, axis=1, keepdims=True)
@@ -340,17 +342,51 @@ def test_solve_with_path_angle_equals_the_integrated_path():
     np.testing.assert_allclose(one.impulse, b.impulse[0], rtol=0, atol=TOL * scale[0, 0])
 
 
-def test_solve_with_path_angle_sends_hard_rows_to_the_integrator():
-    # near the mu where rays are born or die: the flagged rows are integrated, so every row agrees
-    # (the program of the test above)
+def test_default_method_takes_the_slip_angle_where_it_meets_rtol():
+    # method="auto" from rtol 1e-10 on: the slip angle (as method="angle"), the hard rows (near the
+    # mu where rays are born or die) integrated, no other; at the float64 default rtol (1e-11)
+    # every turning row is integrated (the program of the test above)
     cases = _ray_threshold_cases(seed=5)[:16]
-    sol = solve_cases(cases, method="angle")
+    auto = solve_cases(cases, rtol=1e-9, atol=1e-11)
     ref = solve_cases(cases)
-    assert np.all(sol.ok)
+    assert np.all(auto.ok) and np.all(ref.used_ode)
+    _, hard = _angle(cases)
+    np.testing.assert_array_equal(auto.used_ode, hard)  # integrated: the hard rows, no other
+    assert 0 < hard.sum() < len(cases)
     scale = np.linalg.norm(ref.impulse, axis=1)
-    d = np.abs(sol.impulse - ref.impulse).max(axis=1) / scale
+    d = np.abs(auto.impulse - ref.impulse).max(axis=1) / scale
     assert d.max() <= TOL, d.max()
-    assert np.any(sol.used_ode)  # some rows were flagged and integrated
+
+
+@pytest.mark.slow  # the hard rows' forward-mode Jacobian through the integrator: about 90 s to compile
+def test_gradients_through_the_hard_rows_match_finite_differences():
+    # per-row reverse mode under vmap and forward mode of a batch loss, through the default path
+    # at rtol 1e-9, on rows of which some are integrated (`_gather`'s Jacobian), against central
+    # differences of the same solve
+    cases = _ray_threshold_cases(seed=5)[:16]
+    (Cs, vs, mus, kinds, coefs), n = _columns(cases)
+    Cs, vs, mus, coefs = (jnp.asarray(x) for x in (Cs, vs, mus, coefs))
+    kinds = jnp.asarray(kinds)
+
+    def p_end(C, v, mu, kind, k):
+        sol = ji.solve(C, v, mu=mu, rule=ji.RuleSpec(kind, k), throw=False, rtol=1e-9, atol=1e-11)
+        return sol.p_end + sol.energy_change, sol.used_ode
+
+    values = jax.jit(jax.vmap(p_end))
+    used = np.asarray(values(Cs, vs, mus, kinds, coefs)[1])[:n]
+    assert used.any() and not used.all()
+    g_rev = jax.jit(jax.vmap(jax.grad(lambda *a: p_end(*a)[0], argnums=2)))(
+        Cs, vs, mus, kinds, coefs
+    )
+    tangent = jax.jit(
+        lambda m: jax.jvp(lambda m: values(Cs, vs, m, kinds, coefs)[0], (m,), (jnp.ones_like(m),))
+    )(mus)[1]
+    h = 1e-6
+    fd = (values(Cs, vs, mus + h, kinds, coefs)[0] - values(Cs, vs, mus - h, kinds, coefs)[0]) / (
+        2 * h
+    )
+    np.testing.assert_allclose(np.asarray(g_rev)[:n], np.asarray(fd)[:n], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(tangent)[:n], np.asarray(fd)[:n], rtol=1e-5, atol=1e-6)
 
 
 # Ten programs of their own (values and gradients, both paths, both dtypes): the slow suite's.

@@ -94,7 +94,7 @@ def test_ode_path_float32_within_10_rtol():
     # float32's default rtol is 1e-5; the float64 solve (checked above to 1e-10) is the reference.
     # Measured on these 54 cases: 1.2e-5 on the impulse, 3.5e-6 on p_end (relative to |I|).
     cases = turning_cases(52, seed=20261213)
-    ref, sol = solve_cases(cases), solve_cases(cases, jnp.float32)
+    ref, sol = solve_cases(cases), solve_cases(cases, jnp.float32, method="ode")
     assert sol.impulse.dtype == jnp.float32
     _assert_solved(sol)
     assert np.asarray(sol.used_ode).sum() >= len(cases) - 2

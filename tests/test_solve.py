@@ -208,9 +208,16 @@ def test_tolerances_are_data_one_compilation():
     got2 = f(jnp.array([1e-7, 1e-10]))
     assert len(traces) == 1
     for r, g in zip([1e-6, 1e-9, 1e-7, 1e-10], list(got) + list(got2)):
-        sol = ji.solve(C, v, mu=0.4, rule=ji.Newton(0.5), rtol=r, atol=r / 100)
+        sol = ji.solve(C, v, mu=0.4, rule=ji.Newton(0.5), rtol=r, atol=r / 100, method="ode")
         assert bool(sol.used_ode)
         np.testing.assert_allclose(g, sol.p_end, rtol=10 * r)
+        # a concrete rtol from 1e-10 on: `method="auto"` solves the turning slip by the slip angle
+        # (no integration on this contact), as accurate
+        auto = ji.solve(C, v, mu=0.4, rule=ji.Newton(0.5), rtol=r, atol=r / 100)
+        assert not bool(auto.used_ode)
+        np.testing.assert_allclose(auto.p_end, sol.p_end, rtol=10 * r)
+    # a traced rtol, or one tighter than the slip angle's accuracy: the integration
+    assert bool(ji.solve(C, v, mu=0.4, rule=ji.Newton(0.5), rtol=1e-11, atol=1e-13).used_ode)
 
 
 # --------------------------------------------------------------------------------------------------

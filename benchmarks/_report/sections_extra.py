@@ -155,8 +155,9 @@ _ANGLE_PROGRAMS = (
     ("batch_float64_10000", "`angle_batch` (chunks of {chunk}), float64, N = 1e4"),
     ("batch_float32_1000", "`angle_batch` (chunks of {chunk}), float32, N = 1e3"),
     ("batch_float32_10000", "`angle_batch` (chunks of {chunk}), float32, N = 1e4"),
-    ("solve_angle_1000", "`solve(method='angle')` end to end, N = 1e3"),
-    ("solve_ode_rtol1e-9_1000", "`solve` (diffrax, rtol 1e-9), N = 1e3"),
+    ("solve_default_rtol1e-9_1000", "default `solve`, rtol 1e-9, end to end, N = 1e3"),
+    ("solve_default_rtol1e-9_10000", "default `solve`, rtol 1e-9, end to end, N = 1e4"),
+    ("solve_ode_rtol1e-9_1000", "`solve(method='ode')` (diffrax), rtol 1e-9, N = 1e3"),
     ("scipy_loop_dop853_rtol1e-9", "scipy DOP853 loop, rtol 1e-9"),
 )
 
@@ -187,7 +188,12 @@ def _angle_summary(c: Ctx) -> str:
         err32=a["max_rel_err_f32_unflagged"],
         over_ode=r["angle_f64_over_ode_at_n_small"],
         over_scipy=r["angle_f64_over_scipy_loop"],
-        solve_over_scipy=r["solve_angle_over_scipy_loop"],
+        solve_over_scipy=r["solve_default_over_scipy_loop"],
+        solve_over_ode=r["solve_default_over_ode_at_n_small"],
+        solve_cost=r["solve_default_cost_per_impact_big_over_small"],
+        solve_reverse=c.r["default_gradient_ratios"]["reverse_over_forward"],
+        solve_forward=c.r["default_gradient_ratios"]["forward_mode_over_forward"],
+        solve_err=a["max_rel_err_default_f64"],
         cost=r["cost_per_impact_big_over_small"],
         f32=r["f32_over_f64"],
         reverse=g["reverse_over_forward"],
@@ -231,7 +237,7 @@ def _angle_cpu(c: Ctx) -> str | None:
 
 SLIP_ANGLE = Section(
     "slip_angle",
-    'The loop-free slip-angle solve (`bench_slip_angle.py`, `solve(method="angle")`)',
+    "The loop-free slip-angle solve and the default 3-D `solve` (`bench_slip_angle.py`)",
     optional=True,
     blocks=(
         Table(

@@ -225,6 +225,30 @@ def _slip_angle(R):
     ]
 
 
+def _default_path(R):
+    """Issue 11's targets on the default `solve` at rtol 1e-9 (`method="auto"`: the slip angle, its
+    hard rows gathered and integrated; `bench_slip_angle.py`)."""
+    sa = R.get("slip_angle")
+    if not (sa and "series" in sa and "default_gradient_ratios" in sa):
+        return []
+    s, r = sa["series"], sa["ratios"]
+    sizes = sorted(x["n"] for k, x in s.items() if k.startswith("solve_default_rtol1e-9_"))
+    small, big = sizes[0], sizes[-1]
+    return [
+        {
+            "big": big,
+            "x": s[f"solve_default_rtol1e-9_{big}"],
+            "sp": r["solve_default_over_scipy_loop"],
+            "err": sa["accuracy"]["max_rel_err_default_f64"],
+            "rows": sa["accuracy"]["rows"],
+            "cost": r["solve_default_cost_per_impact_big_over_small"],
+            "compile_fwd": s[f"solve_default_rtol1e-9_{small}"],
+            "compile_rev": s.get(f"grad_default_reverse_{big}"),
+            "grad": sa["default_gradient_ratios"],
+        }
+    ]
+
+
 # --------------------------------------------------------------------------------------------------
 # The targets
 
@@ -239,9 +263,9 @@ def _ratio(num, den):
     return lambda c: c[num]["impacts_per_s"] / c[den]["impacts_per_s"]
 
 
-def _compile(key, label, goal) -> Target:
+def _compile(key, label, goal, what="slip-angle") -> Target:
     return Target(
-        f"slip-angle compile: {label} <= {goal:g} s",
+        f"{what} compile: {label} <= {goal:g} s",
         lambda c: c[key]["compile_s"],
         goal,
         lambda c, v: (
@@ -379,7 +403,7 @@ FAMILIES = (
         _batch_tail,
         (
             Target(
-                "3-D ODE path, rtol 1e-9, >= 100 k impacts/s at N = {n:,} (one vmap)",
+                "3-D ODE path (diffrax, tolerances as data), rtol 1e-9, >= 100 k impacts/s at N = {n:,} (one vmap)",
                 lambda c: c["p"]["impacts_per_s"],
                 1e5,
                 lambda c, v: rate(v),
@@ -461,6 +485,57 @@ FAMILIES = (
                 ),
                 ">= {goal_m:g} M/s, <= {budget_gb:g} GB",
                 judge=_sweep_judge,
+            ),
+        ),
+    ),
+    Family(
+        _default_path,
+        (
+            Target(
+                "default `solve` (rtol 1e-9), 3-D turning slip, >= 100 k impacts/s at N = {big:,} "
+                "(one vmap)",
+                lambda c: c["x"]["impacts_per_s"],
+                1e5,
+                lambda c, v: (
+                    rate(v) + f" ({c['x']['integrated_rows']} rows gathered and integrated)"
+                ),
+                "100 k/s",
+                digits=2,
+            ),
+            Target(
+                "default `solve` (rtol 1e-9) >= 100x the scipy loop per impact (N = {big:,})",
+                _m("sp"),
+                100,
+                lambda c, v: f"{v:.0f}x",
+                ">= 100x",
+            ),
+            Target(
+                "default `solve` error within 10 x rtol (1e-9) of the reference ({rows} rows)",
+                _m("err"),
+                1e-8,
+                lambda c, v: fmt(v),
+                "<= 1e-08",
+                at_most=True,
+            ),
+            _ratio_at_most(
+                "default `solve` cost per impact at N = 1e4 over N = 1e3",
+                _m("cost"),
+                1.5,
+                "<= 1.5",
+            ),
+            _compile("compile_fwd", "forward batch program", 10.0, "default `solve`"),
+            _compile("compile_rev", "its reverse-mode gradient", 30.0, "default `solve`"),
+            _ratio_at_most(
+                "default `solve` gradient / forward, reverse mode",
+                lambda c: c["grad"]["reverse_over_forward"],
+                4.0,
+                "<= 4",
+            ),
+            _ratio_at_most(
+                "default `solve` gradient / forward, forward mode, one parameter",
+                lambda c: c["grad"]["forward_mode_over_forward"],
+                2.0,
+                "<= 2",
             ),
         ),
     ),

@@ -31,6 +31,33 @@ def _slip_angle(R, missed) -> list[str]:
     return [txt + ": " + template("why_slip_angle")]
 
 
+def _default_path(R, missed) -> list[str]:
+    sa = R.get("slip_angle")
+    if not (
+        sa
+        and "default_gradient_ratios" in sa
+        and any("default `solve`" in t["target"] for t in missed)
+    ):
+        return []
+    s = sa["series"]
+    sizes = sorted(x["n"] for k, x in s.items() if k.startswith("solve_default_rtol1e-9_"))
+    small, big = sizes[0], sizes[-1]
+    d = s[f"solve_default_rtol1e-9_{big}"]
+    txt = template(
+        "why_default_path",
+        integrated=d["integrated_rows"],
+        big=big,
+        core=rate(s[f"angle_float64_{big}"]["impacts_per_s"]),
+        default=rate(d["impacts_per_s"]),
+        fwd=s[f"solve_default_rtol1e-9_{small}"]["compile_s"],
+        core_c=s[f"angle_float64_{small}"]["compile_s"],
+        ode_c=s[f"solve_ode_rtol1e-9_{small}"]["compile_s"],
+        rev_c=s[f"grad_default_reverse_{big}"]["compile_s"],
+        core_fwd=sa["gradient_ratios"]["forward_mode_over_forward"],
+    )
+    return ["- **Default `solve` (turning 3-D slip).** " + txt]
+
+
 def _load1(res) -> str:
     la = (res.get("machine") or {}).get("loadavg_start")
     return f"{la[0]:.1f}" if la else "?"
@@ -254,6 +281,7 @@ def _cli_cache(R, missed) -> list[str]:
 
 
 EXPLANATIONS = (
+    _default_path,
     _slip_angle,
     _closed_form,
     _ode_throughput,
