@@ -9,7 +9,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, ArrayLike, Float
+from jaxtyping import Array, ArrayLike, Bool, Float
 
 from ._closed_form import (
     Path,
@@ -518,10 +518,11 @@ def _solve_rows(C, v, muv, spec, lo, hi, rtol, opts, opts_stiff, path, stiff_mod
 
 STIFF_CONDITION = 1e5
 
-# The loop-free slip-angle path's accuracy (relative, impulse), within 10 x rtol from these rtol on:
-# float64 at most 1.9e-10 on the tests' random turning contacts (7e-11 on the benchmark's), float32
-# 1.5e-6 on 99.9 % of them (`tests/test_slip_angle.py`). `method="auto"` takes it where the rtol asked
-# for is no tighter; the diffrax path otherwise.
+# The loop-free slip-angle path's accuracy (relative, impulse) is within 10 x rtol from these rtol on:
+# float64 at most 1.9e-10 on the tests' random turning contacts (7e-11 on the benchmark's 10,000),
+# float32 within 1.5e-6 on 99.9 % of 10,000 random contacts (the largest 2.2e-4, at every node count:
+# rounding; README, "Accuracy"). `method="auto"` takes it where the rtol asked for is no tighter;
+# the diffrax path otherwise.
 ANGLE_RTOL = {"float64": 1e-10, "float32": 1e-5}
 
 
@@ -611,14 +612,19 @@ def _solve_path(C, v, mu, rule, opts, choice, opts_stiff, stiff_mode, end_impuls
     return pick(use, op, cf), jnp.where(use, steps, 0), jnp.where(use, failed, 0), use
 
 
+def _is_stiff(C) -> Bool[Array, ""]:
+    """Whether the slip phase of a contact with matrix `C` is stiff: `cond(C) > STIFF_CONDITION`."""
+    eig = jnp.linalg.eigvalsh(jax.lax.stop_gradient(C))
+    return eig[-1] > STIFF_CONDITION * jnp.abs(eig[0])
+
+
 def _integrate(C, v, mu, rule, opts, opts_stiff, stiff_mode, active):
     """The slip phase integrated (`ode_path`) with the explicit solver, the stiff one, or (traced `C`,
     `stiff_mode == "both"`) each on the rows that need it."""
     if stiff_mode != "both":
         o = opts_stiff if stiff_mode == "stiff" else opts
         return ode_path(C, v, mu, rule, o, active=active)
-    eig = jnp.linalg.eigvalsh(jax.lax.stop_gradient(C))
-    stiff = eig[-1] > STIFF_CONDITION * jnp.abs(eig[0])
+    stiff = _is_stiff(C)
     op1, steps1, failed1 = ode_path(C, v, mu, rule, opts, active=active & ~stiff)
     op2, steps2, failed2 = ode_path(C, v, mu, rule, opts_stiff, active=active & stiff)
     op = jax.tree_util.tree_map(lambda a, b: jnp.where(stiff, b, a), op1, op2)
@@ -631,8 +637,7 @@ def _integrate_gathered(C, v, mu, rule, opts, opts_stiff, stiff_mode, active):
     caller differentiates in. With `stiff_mode == "both"` the explicit and the stiff solver each
     get the rows that need them, gathered apart (a block of neither solver runs)."""
     if stiff_mode == "both":
-        eig = jnp.linalg.eigvalsh(jax.lax.stop_gradient(C))
-        stiff = eig[-1] > STIFF_CONDITION * jnp.abs(eig[0])
+        stiff = _is_stiff(C)
         a = _integrate_gathered(C, v, mu, rule, opts, opts_stiff, "explicit", active & ~stiff)
         b = _integrate_gathered(C, v, mu, rule, opts, opts_stiff, "stiff", active & stiff)
         return jax.tree_util.tree_map(lambda x, y: jnp.where(stiff, y, x), a, b)
