@@ -238,66 +238,45 @@ def run(mode: Mode, info: dict, shared: dict) -> dict:
             res["default_impulse_f64"] = np.asarray(I)
         log(f"{key}_{n}: {n / t['median_s']:.0f} impacts/s, compile {c['compile_s']:.1f} s")
 
-    # gradients
+    # gradients, through the angle core and through the default `solve` (rtol 1e-9: the hard rows'
+    # derivatives by forward mode through the integrator, `_gather`)
     n = max(sizes)
     C = jnp.asarray(host[0][:n])
     v = jnp.asarray(host[1][:n])
     theta = jnp.asarray([0.5, 0.6])
-    loss = _loss_fn()
     tangent = jnp.asarray([1.0, 0.0])
-    progs = {
-        "forward": loss,
-        "reverse": jax.grad(loss),
-        "forward_mode": lambda th, C, v: jax.jvp(lambda t: loss(t, C, v), (th,), (tangent,)),
-    }
-    times = {}
-    for key, fn in progs.items():
-        compiled, c = _compile(fn, theta, C, v)
-        t = _time(lambda compiled=compiled: compiled(theta, C, v), mode)
-        t.pop("output")
-        times[key] = t["median_s"]
-        res["series"][f"grad_{key}_{n}"] = {
-            **c,
-            "median_s": t["median_s"],
-            "cpu_s": t["cpu_s"],
-            "load": t["load"],
+    for prefix, ratios_key, default in (
+        ("grad", "gradient_ratios", False),
+        ("grad_default", "default_gradient_ratios", True),
+    ):
+        loss = _loss_fn(default=default)
+        progs = {
+            "forward": loss,
+            "reverse": jax.grad(loss),
+            "forward_mode": lambda th, C, v, loss=loss: jax.jvp(
+                lambda t: loss(t, C, v), (th,), (tangent,)
+            ),
         }
-        log(
-            f"grad {key}: {t['median_s'] * 1e3:.1f} ms, compile {c['compile_s']:.1f} s "
-            f"(CPU {c['compile_cpu_s']:.1f} s)"
-        )
-    res["gradient_ratios"] = {
-        "reverse_over_forward": times["reverse"] / times["forward"],
-        "forward_mode_over_forward": times["forward_mode"] / times["forward"],
-    }
-    # the same loss through the default `solve` (rtol 1e-9): the hard rows' derivatives by forward
-    # mode through the integrator (`_gather`)
-    loss = _loss_fn(default=True)
-    progs = {
-        "forward": loss,
-        "reverse": jax.grad(loss),
-        "forward_mode": lambda th, C, v: jax.jvp(lambda t: loss(t, C, v), (th,), (tangent,)),
-    }
-    times = {}
-    for key, fn in progs.items():
-        compiled, c = _compile(fn, theta, C, v)
-        t = _time(lambda compiled=compiled: compiled(theta, C, v), mode)
-        t.pop("output")
-        times[key] = t["median_s"]
-        res["series"][f"grad_default_{key}_{n}"] = {
-            **c,
-            "median_s": t["median_s"],
-            "cpu_s": t["cpu_s"],
-            "load": t["load"],
+        times = {}
+        for key, fn in progs.items():
+            compiled, c = _compile(fn, theta, C, v)
+            t = _time(lambda compiled=compiled: compiled(theta, C, v), mode)
+            t.pop("output")
+            times[key] = t["median_s"]
+            res["series"][f"{prefix}_{key}_{n}"] = {
+                **c,
+                "median_s": t["median_s"],
+                "cpu_s": t["cpu_s"],
+                "load": t["load"],
+            }
+            log(
+                f"{prefix} {key}: {t['median_s'] * 1e3:.1f} ms, compile {c['compile_s']:.1f} s "
+                f"(CPU {c['compile_cpu_s']:.1f} s)"
+            )
+        res[ratios_key] = {
+            "reverse_over_forward": times["reverse"] / times["forward"],
+            "forward_mode_over_forward": times["forward_mode"] / times["forward"],
         }
-        log(
-            f"grad (default solve) {key}: {t['median_s'] * 1e3:.1f} ms, compile "
-            f"{c['compile_s']:.1f} s (CPU {c['compile_cpu_s']:.1f} s)"
-        )
-    res["default_gradient_ratios"] = {
-        "reverse_over_forward": times["reverse"] / times["forward"],
-        "forward_mode_over_forward": times["forward_mode"] / times["forward"],
-    }
 
     # the scipy solve_ivp loop (DOP853 at rtol 1e-9, bench_baselines) on the first rows, in this
     # process and bracketed by two timings of the angle core at N = 1e4 (float64), so that the load

@@ -299,6 +299,24 @@ def _grad(key, label, goal_key=None, goal=2, params="3 parameters") -> Target:
     )
 
 
+def _gradient_ratios(what: str) -> tuple[Target, Target]:
+    """Issue 11's gradient targets on a path whose family context has `grad` (the ratios)."""
+    return (
+        _ratio_at_most(
+            f"{what} gradient / forward, reverse mode",
+            lambda c: c["grad"]["reverse_over_forward"],
+            4.0,
+            "<= 4",
+        ),
+        _ratio_at_most(
+            f"{what} gradient / forward, forward mode, one parameter",
+            lambda c: c["grad"]["forward_mode_over_forward"],
+            2.0,
+            "<= 2",
+        ),
+    )
+
+
 def _sweep_judge(c):
     fast, small = c["r"] >= c["goal"], c["peak"] <= c["budget"]
     misses = ([f"missed by {c['goal'] / c['r']:.1f}x"] if not fast else []) + (
@@ -525,18 +543,7 @@ FAMILIES = (
             ),
             _compile("compile_fwd", "forward batch program", 10.0, "default `solve`"),
             _compile("compile_rev", "its reverse-mode gradient", 30.0, "default `solve`"),
-            _ratio_at_most(
-                "default `solve` gradient / forward, reverse mode",
-                lambda c: c["grad"]["reverse_over_forward"],
-                4.0,
-                "<= 4",
-            ),
-            _ratio_at_most(
-                "default `solve` gradient / forward, forward mode, one parameter",
-                lambda c: c["grad"]["forward_mode_over_forward"],
-                2.0,
-                "<= 2",
-            ),
+            *_gradient_ratios("default `solve`"),
         ),
     ),
     Family(
@@ -586,18 +593,7 @@ FAMILIES = (
                 1.5,
                 "<= 1.5",
             ),
-            _ratio_at_most(
-                "slip-angle gradient / forward, reverse mode",
-                lambda c: c["grad"]["reverse_over_forward"],
-                4.0,
-                "<= 4",
-            ),
-            _ratio_at_most(
-                "slip-angle gradient / forward, forward mode, one parameter",
-                lambda c: c["grad"]["forward_mode_over_forward"],
-                2.0,
-                "<= 2",
-            ),
+            *_gradient_ratios("slip-angle"),
             Target(
                 "slip-angle float32 over float64 rate ({name})",
                 _m("f32"),
