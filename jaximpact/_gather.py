@@ -22,6 +22,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.flatten_util import ravel_pytree
 
 
 def _zeros_like_shape(s):
@@ -133,7 +134,7 @@ def gathered(fn: Callable, *, chunk: int = 64) -> Callable:
         def vj(active, diff, nondiff):
             leaves, treedef = jax.tree_util.tree_flatten(diff)
             picked = [x for x, m in zip(leaves, mask) if m]
-            flat, unravel = _ravel(picked)
+            flat, unravel = ravel_pytree(picked)
             eye = jnp.eye(flat.shape[0], dtype=flat.dtype)
 
             def along(t):
@@ -193,20 +194,3 @@ def gathered(fn: Callable, *, chunk: int = 64) -> Callable:
 
 def _is_symbolic_zero(x) -> bool:
     return isinstance(x, jax.custom_derivatives.SymbolicZero)
-
-
-def _ravel(tree):
-    """A pytree of arrays as one vector, and the inverse."""
-    leaves, treedef = jax.tree_util.tree_flatten(tree)
-    shapes = [jnp.shape(x) for x in leaves]
-    sizes = [int(np.prod(s)) for s in shapes]
-    flat = jnp.concatenate([jnp.ravel(x) for x in leaves]) if leaves else jnp.zeros((0,))
-
-    def unravel(v):
-        parts, start = [], 0
-        for s, n in zip(shapes, sizes):
-            parts.append(v[start : start + n].reshape(s))
-            start += n
-        return jax.tree_util.tree_unflatten(treedef, parts)
-
-    return flat, unravel

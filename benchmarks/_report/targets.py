@@ -299,6 +299,11 @@ def _grad(key, label, goal_key=None, goal=2, params="3 parameters") -> Target:
     )
 
 
+def _error_target(name: str) -> Target:
+    """The relative error (`err` of the family context) within 10 x rtol, rtol 1e-9."""
+    return Target(name, _m("err"), 1e-8, lambda c, v: fmt(v), "<= 1e-08", at_most=True)
+
+
 def _gradient_ratios(what: str) -> tuple[Target, Target]:
     """Issue 11's gradient targets on a path whose family context has `grad` (the ratios)."""
     return (
@@ -527,13 +532,8 @@ FAMILIES = (
                 lambda c, v: f"{v:.0f}x",
                 ">= 100x",
             ),
-            Target(
-                "default `solve` error within 10 x rtol (1e-9) of the reference ({rows} rows)",
-                _m("err"),
-                1e-8,
-                lambda c, v: fmt(v),
-                "<= 1e-08",
-                at_most=True,
+            _error_target(
+                "default `solve` error within 10 x rtol (1e-9) of the reference ({rows} rows)"
             ),
             _ratio_at_most(
                 "default `solve` cost per impact at N = 1e4 over N = 1e3",
@@ -577,14 +577,7 @@ FAMILIES = (
                 "100 k/s",
                 digits=2,
             ),
-            Target(
-                "slip-angle path error within 10 x rtol (1e-9) of the reference",
-                _m("err"),
-                1e-8,
-                lambda c, v: fmt(v),
-                "<= 1e-08",
-                at_most=True,
-            ),
+            _error_target("slip-angle path error within 10 x rtol (1e-9) of the reference"),
             _compile("compile_fwd", "forward batch program", 10.0),
             _compile("compile_rev", "its reverse-mode gradient", 30.0),
             _ratio_at_most(
