@@ -119,8 +119,9 @@ def gathered(fn: Callable, *, chunk: int = 64) -> Callable:
 
     **Returns:**
 
-    A function of the same arguments and results. Its values on inactive rows are zeros under
-    `vmap` (the function is not run there) and whatever `fn` returns otherwise. Its derivative in
+    A function of the same arguments and results. Under `vmap` an inactive row holds zeros where
+    its block had no active row (the function is not run there) and `fn`'s inactive value
+    otherwise; unbatched, `fn`'s value. Its derivative in
     `diff` is exact on active rows (forward mode through `fn`) and zero on inactive ones.
     """
 
@@ -177,8 +178,8 @@ def gathered(fn: Callable, *, chunk: int = 64) -> Callable:
         else:
             fast_jac = _custom_vmapped(value_and_jacobian(mask), chunk)
             out, jac, aux = fast_jac(active, diff, nondiff)
-            dtype = leaves[0].dtype
-            t = jnp.concatenate([jnp.ravel(t).astype(dtype) for t, m in zip(t_leaves, mask) if m])
+            # the tangents of the picked leaves in the order `vj` ravelled their basis
+            t, _ = ravel_pytree([t.astype(x.dtype) for t, x, m in zip(t_leaves, leaves, mask) if m])
             tout = jax.tree_util.tree_map(lambda J: jnp.tensordot(t, J, axes=1), jac)
         return (out, aux), (tout, jax.tree_util.tree_map(_float0_zeros, aux))
 
