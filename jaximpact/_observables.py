@@ -151,6 +151,10 @@ def sphere_rebound(
     ):
         if x is not None:
             check_numeric(x, f"{where}: {name}")
+    check_sphere_shapes(
+        where, angle_deg=angle_deg, speed_m_s=speed_m_s, radius=radius, mass=mass,
+        inertia=inertia, spin=spin,
+    )  # fmt: skip
     if particle:
         _check_no_spin(spin, where)  # as `sphere_on_plane`: a particle cannot spin
     options = legacy_options(options, solve_options, where)
@@ -415,6 +419,27 @@ def _compliant_rebound(
         throw=throw,
         **options.compliant_kwargs(),
     )
+
+
+def check_sphere_shapes(where: str, **inputs) -> None:
+    """One impact per call: every input a scalar, `spin` a scalar (about `+y`) or a 3-vector. Shapes
+    are static, so this holds under `jit` and per row under `vmap`; a batch passed as arrays gets a
+    `ValueError` naming the argument and the fix (not an error from deep inside the solve)."""
+    for name, x in inputs.items():
+        if x is None:
+            continue
+        shape = np.shape(x)  # a tuple or a list too; a tracer has a static shape
+        if name == "spin":
+            if shape not in ((), (3,)):
+                raise ValueError(
+                    f"{where}: spin must be a scalar (rad/s about +y, the planar case) or a "
+                    f"3-vector (world axes), got shape {shape}"
+                )
+        elif shape != ():
+            raise ValueError(
+                f"{where}: {name} must be a scalar (one impact per call), got shape {shape}; for a "
+                "batch, use jax.vmap over the call or jaximpact.sweep"
+            )
 
 
 def sphere_inputs(angle_deg, speed, mass, radius, inertia, spin):

@@ -216,11 +216,14 @@ def _pack_impl(*xs):
         for x in xs
     )
     arrs = tuple(jnp.stack([x, i]) for x, i in zip(xs, inits))
+    return tuple(jax.lax.reduce(arrs, inits, _combine, (0,)))
 
-    def combine(a, b):
-        return tuple(ai | bi if ai.dtype == jnp.bool_ else ai + bi for ai, bi in zip(a, b))
 
-    return tuple(jax.lax.reduce(arrs, inits, combine, (0,)))
+def _combine(a, b):
+    # One function for every call: `lax.reduce` caches the reduction's jaxpr by this function, so an
+    # eager `pack` (outside `jit`) compiles once per signature, not at every call (a closure here
+    # recompiled it each time: 910 compiles of the test suite).
+    return tuple(ai | bi if ai.dtype == jnp.bool_ else ai + bi for ai, bi in zip(a, b))
 
 
 @jax.custom_jvp

@@ -6,6 +6,7 @@ Definitions as the data files give them (`jaximpact/_data.py`); cross-checked ag
 Vinogradov numbers.
 """
 
+import functools
 import math
 
 import jax
@@ -316,6 +317,44 @@ def test_vinogradov_numbers():
             assert eq_5_2_loss(math.radians(angle), mu, kappa) == pytest.approx(zeta, abs=2e-6)
             best = float(particle(angle, 10.0, mu, Poisson(1.0)).loss_coefficient)
             assert best > zeta + 0.04
+
+
+@pytest.mark.parametrize("compliant", [False, True], ids=["rigid", "compliant"])
+def test_a_batch_passed_as_arrays_is_refused_naming_the_argument(compliant):
+    """One impact per call: an array of angles (or speeds, radii, masses) gets a `ValueError` that
+    names it and points to `jax.vmap` / `sweep` (it used to fail deep inside with "only
+    0-dimensional arrays can be converted"), and a spin that is neither a scalar nor a 3-vector is
+    refused (a 2-vector used to be accepted and read as something else)."""
+    import jaximpact as ji
+
+    if compliant:
+        call = functools.partial(
+            ji.compliant_sphere_rebound,
+            compliance=ji.HertzMindlin(poisson_ratio=0.3),
+            rule=ji.Stronge(0.8),
+        )
+        where = "compliant_sphere_rebound"
+    else:
+        call = functools.partial(sphere_rebound, rule=Newton(0.8))
+        where = "sphere_rebound"
+    base = dict(angle_deg=30.0, speed_m_s=2.0, radius=0.01, mass=0.05)
+    for name in ("angle_deg", "speed_m_s", "radius", "mass", "inertia"):
+        args = dict(base, **{name: np.full(4, base.get(name, 2e-6))})
+        a, s = args.pop("angle_deg"), args.pop("speed_m_s")
+        with pytest.raises(
+            ValueError, match=rf"{where}: {name} must be a scalar .* got shape \(4,\); for a batch"
+        ):
+            call(a, s, mu=0.3, **args)
+    with pytest.raises(ValueError, match=rf"{where}: spin must be a scalar .* got shape \(2,\)"):
+        call(30.0, 2.0, mu=0.3, radius=0.01, mass=0.05, spin=np.ones(2))
+    # per row under vmap every input is a scalar: the batch the message points to is accepted
+    # (traced only: the shapes are what is checked)
+    out = jax.eval_shape(
+        jax.vmap(lambda a, s: call(a, s, mu=0.3, radius=0.01, mass=0.05, spin=s * 40.0)),
+        jnp.asarray([20.0, 40.0]),
+        jnp.asarray([2.0, 3.0]),
+    )
+    assert out.normal_cor.shape == (2,)
 
 
 def test_a_particle_cannot_spin_in_either_sphere():

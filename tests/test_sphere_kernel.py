@@ -239,6 +239,27 @@ def test_pack_is_the_identity_bit_for_bit():
     assert jax.grad(lambda x: pack(x, 2.0 * x)[1])(1.5) == 2.0
 
 
+def test_eager_pack_compiles_once_per_signature():
+    # outside jit (an eager `vmap`, as a user's un-jitted sweep or the fit's statistics run it), a
+    # second call of the same shapes reuses the compiled reduction
+    compiles = []
+
+    def listen(event, duration, **_):
+        if event == "/jax/core/compile/backend_compile_duration":
+            compiles.append(duration)
+
+    f = jax.vmap(pack)
+    x, y = jnp.linspace(0.0, 1.0, 5), jnp.arange(5)
+    f(x, y)
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        out = f(x, y)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    np.testing.assert_array_equal(out[0], x)
+    assert compiles == [], f"{len(compiles)} compiles on the second call"
+
+
 # --------------------------------------------------------------------------------------------------
 # Gradients at the regime switches and on the 3-D contact (finite differences)
 
