@@ -100,7 +100,7 @@ from ._compliance_laws import (
     compliance_from_name as compliance_from_name,
     mindlin_ratio as mindlin_ratio,
 )
-from ._observables import SphereRebound, check_sphere_shapes, rebound_observables, sphere_inputs
+from ._observables import SphereRebound, check_sphere_inputs, rebound_observables, sphere_inputs
 from ._restitution import RULE_KINDS, AbstractRule, RuleSpec, Stronge, _is_concrete
 from ._safe_math import safe_div, safe_norm, safe_sqrt
 from ._slip_ode import _KeepStepStart, _steppable, polish_event
@@ -659,7 +659,7 @@ def compliant_sphere_rebound(
     **Arguments:** as for [`jaximpact.sphere_rebound`][], plus `compliance` (and `rule`, a
     `Stronge`); `solve_options` go to [`jaximpact.solve_compliant`][].
     """
-    check_sphere_shapes(
+    check_sphere_inputs(
         "jaximpact.compliant_sphere_rebound", angle_deg=angle_deg, speed_m_s=speed_m_s,
         radius=radius, mass=mass, inertia=inertia, spin=spin,
     )  # fmt: skip

@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float
 
-from ._bodies import _check_no_spin
+from ._bodies import _check_no_spin, _check_positive_scalar
 from ._options import SolveOptions, legacy_options
 from ._restitution import RULE_KINDS, AbstractRule, RuleSpec, _is_concrete, check_numeric
 from ._safe_math import pack, safe_div, safe_sqrt
@@ -118,7 +118,10 @@ def sphere_rebound(
     - `speed_m_s`: approach speed of the centre.
     - `mu`, `rule`: as for [`jaximpact.solve`][].
     - `radius`, `mass`: the sphere's; `inertia`: its moment of inertia about the centre (default a
-      solid sphere, `2/5 m R^2`).
+      solid sphere, `2/5 m R^2`). Positive and finite (a `ValueError` naming the argument where
+      they are concrete, as in [`jaximpact.sphere_on_plane`][]). Every numeric argument is one
+      impact's scalar (`spin`: a scalar or a 3-vector): an array is a `ValueError` that points to
+      `jax.vmap` and [`jaximpact.sweep`][].
     - `spin`: the angular velocity before impact: a scalar (rad/s about `+y`, the axis normal to the
       plane of incidence: the planar case) or a 3-vector (world axes: the 3-D case). Default none.
     - `particle`: treat the sphere as a particle (no rotation, `C = 1/m`): the paper's section 5.
@@ -151,7 +154,7 @@ def sphere_rebound(
     ):
         if x is not None:
             check_numeric(x, f"{where}: {name}")
-    check_sphere_shapes(
+    check_sphere_inputs(
         where, angle_deg=angle_deg, speed_m_s=speed_m_s, radius=radius, mass=mass,
         inertia=inertia, spin=spin,
     )  # fmt: skip
@@ -421,10 +424,12 @@ def _compliant_rebound(
     )
 
 
-def check_sphere_shapes(where: str, **inputs) -> None:
+def check_sphere_inputs(where: str, **inputs) -> None:
     """One impact per call: every input a scalar, `spin` a scalar (about `+y`) or a 3-vector. Shapes
     are static, so this holds under `jit` and per row under `vmap`; a batch passed as arrays gets a
-    `ValueError` naming the argument and the fix (not an error from deep inside the solve)."""
+    `ValueError` naming the argument and the fix (not an error from deep inside the solve). The
+    body (`radius`, `mass`, `inertia`) must be positive and finite where it is concrete, as for
+    [`jaximpact.sphere_on_plane`][] (a traced body cannot be read, as every check there)."""
     for name, x in inputs.items():
         if x is None:
             continue
@@ -435,11 +440,14 @@ def check_sphere_shapes(where: str, **inputs) -> None:
                     f"{where}: spin must be a scalar (rad/s about +y, the planar case) or a "
                     f"3-vector (world axes), got shape {shape}"
                 )
-        elif shape != ():
+            continue
+        if shape != ():
             raise ValueError(
                 f"{where}: {name} must be a scalar (one impact per call), got shape {shape}; for a "
                 "batch, use jax.vmap over the call or jaximpact.sweep"
             )
+        if name in ("radius", "mass", "inertia"):
+            _check_positive_scalar(x, name, where)
 
 
 def sphere_inputs(angle_deg, speed, mass, radius, inertia, spin):

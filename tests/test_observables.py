@@ -320,11 +320,11 @@ def test_vinogradov_numbers():
 
 
 @pytest.mark.parametrize("compliant", [False, True], ids=["rigid", "compliant"])
-def test_a_batch_passed_as_arrays_is_refused_naming_the_argument(compliant):
+def test_a_batch_as_arrays_or_a_bad_body_is_refused_naming_the_argument(compliant):
     """One impact per call: an array of angles (or speeds, radii, masses) gets a `ValueError` that
     names it and points to `jax.vmap` / `sweep` (it used to fail deep inside with "only
-    0-dimensional arrays can be converted"), and a spin that is neither a scalar nor a 3-vector is
-    refused (a 2-vector used to be accepted and read as something else)."""
+    0-dimensional arrays can be converted"), a spin that is neither a scalar nor a 3-vector is
+    refused (a 2-vector used to be accepted), and so is a body that is not positive."""
     import jaximpact as ji
 
     if compliant:
@@ -347,6 +347,12 @@ def test_a_batch_passed_as_arrays_is_refused_naming_the_argument(compliant):
             call(a, s, mu=0.3, **args)
     with pytest.raises(ValueError, match=rf"{where}: spin must be a scalar .* got shape \(2,\)"):
         call(30.0, 2.0, mu=0.3, radius=0.01, mass=0.05, spin=np.ones(2))
+    # the body, as sphere_on_plane checks it: a negative radius or inertia used to give a
+    # "successful" rebound of no body, a zero mass an error that named C and v_minus
+    for name, bad in (("radius", -0.01), ("mass", 0.0), ("inertia", -1.0), ("radius", np.nan)):
+        args = {"radius": 0.01, "mass": 0.05} | {name: bad}
+        with pytest.raises(ValueError, match=rf"{where}: `{name}` must be positive and finite"):
+            call(30.0, 2.0, mu=0.3, **args)
     # per row under vmap every input is a scalar: the batch the message points to is accepted
     # (traced only: the shapes are what is checked)
     out = jax.eval_shape(
