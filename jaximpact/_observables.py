@@ -40,7 +40,7 @@ from ._safe_math import pack, safe_div, safe_sqrt
 from ._solution import Coefficients, Solution, Status
 from ._solve import default_tolerances, solve
 from ._sphere import OBSERVABLES, solid_sphere_inertia
-from ._sphere_kernel import sphere_impact
+from ._sphere_kernel import body_outside, sphere_impact
 from ._validation import _FAILURE_MESSAGES, _MESSAGES, _raise_eagerly
 
 if TYPE_CHECKING:
@@ -50,6 +50,12 @@ _DOMAIN_MESSAGE = (
     "jaximpact.sphere_rebound: the approach angle angle_deg must lie in [0, 90] degrees from the "
     "normal and the speed speed_m_s be >= 0 (pass throw=False to get the status invalid_input per "
     "row)"
+)
+
+
+_BODY_MESSAGE = (
+    "jaximpact.sphere_rebound: the radius, mass and moment of inertia must be > 0 (pass "
+    "throw=False to get the status invalid_input per row)"
 )
 
 
@@ -179,6 +185,10 @@ def sphere_rebound(
                 raise ValueError(_domain_message(angle_deg, speed))
         else:
             angle_deg = eqx.error_if(angle_deg, outside, _DOMAIN_MESSAGE)
+        if not all(_is_concrete(x) for x in (radius, mass, inertia) if x is not None):
+            # a traced body (a concrete one was checked above): the error inside the program
+            _, _, m, R, J, _ = sphere_inputs(angle_deg, speed, mass, radius, inertia, spin)
+            angle_deg = eqx.error_if(angle_deg, body_outside(m, R, J, particle), _BODY_MESSAGE)
     call = _Call(angle_deg, speed, mu, rule, radius, mass, inertia, spin, particle, planar, options)
     if _kernel_applies(mu, rule, options):
         return _rebound_kernel(call, throw)
@@ -330,6 +340,8 @@ def _rebound_solve(c: _Call, outside, throw: bool) -> SphereRebound:
     integrates the slip phase: a check of the closed form)."""
     a, speed, m, R, J, w = c.inputs()
     dtype = a.dtype
+    if not throw:  # (with throw, sphere_rebound raised on it)
+        outside = outside | body_outside(m, R, J, c.particle)
     if c.particle:
         w = jnp.zeros(3, dtype)
     grazing = c.angle_deg == 90  # cos(pi / 2) is 6e-17 in floating point: exactly no impact

@@ -39,7 +39,8 @@ class Status(eqx.Enumeration):
     )
     invalid_input = (
         "an input of the scene is outside its domain: a sphere's approach angle must lie in "
-        "[0, 90] degrees from the normal and its speed be >= 0 (90 degrees or speed 0: no impact)"
+        "[0, 90] degrees from the normal, its speed be >= 0 (90 degrees or speed 0: no impact), "
+        "and its radius, mass and moment of inertia be > 0"
     )
     max_phases_reached = (
         "a compliant contact had more stick/slip phases than max_phases: raise max_phases "

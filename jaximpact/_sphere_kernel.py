@@ -187,7 +187,7 @@ class SphereImpact(NamedTuple):
 
     The contact-level fields are those of [`jaximpact.Solution`][], already masked as `solve` masks
     them (an invalid row NaN, a row without impact the identity); `status` is `solve`'s code for the
-    row (`invalid_input` outside the sphere's domain)."""
+    row (`invalid_input` outside the sphere's domain: the approach, or a body that is not > 0)."""
 
     status: Int[Array, ""]
     impulse_t: tuple  # the tangential impulse components
@@ -212,6 +212,18 @@ class SphereImpact(NamedTuple):
     velocity: tuple  # the centre's velocity after the impact (x, y, z)
     spin: tuple  # the angular velocity after the impact (x, y, z)
     observables: dict  # the five observables (`jaximpact.OBSERVABLES`), NaN where unmeasured
+
+
+def body_outside(m, R, J, particle: bool):
+    """Per row: a finite radius, mass or (unless `particle`) moment of inertia that is not > 0, a
+    body outside the sphere's domain (`invalid_input`; `sphere_rebound` raises where it is concrete).
+    Non-finite values are `solve`'s `nonfinite_input` instead."""
+    finite = jnp.isfinite(m) & jnp.isfinite(R)
+    ok = (m > 0) & (R > 0)
+    if not particle:
+        finite = finite & jnp.isfinite(J)
+        ok = ok & (J > 0)
+    return finite & ~ok
 
 
 def sphere_impact(
@@ -260,6 +272,7 @@ def sphere_impact(
     sa, ca = sincos_deg(angle_deg)
     finite_in = jnp.isfinite(angle_deg) & jnp.isfinite(speed)
     outside = finite_in & ~((angle_deg >= 0) & (angle_deg <= 90) & (speed >= 0))
+    outside = outside | body_outside(m, R, J, particle)
     vx = speed * sa
     vz = jnp.where(angle_deg == 90, 0.0, -speed * ca)  # grazing: exactly no impact
     # (each division a `safe_div`: used once, by its guard; module docstring)

@@ -363,6 +363,33 @@ def test_a_batch_as_arrays_or_a_bad_body_is_refused_naming_the_argument(complian
     assert out.normal_cor.shape == (2,)
 
 
+@pytest.mark.parametrize("method", ["auto", "angle"], ids=["kernel", "through_solve"])
+def test_a_bad_body_in_a_batch_is_its_own_rows_status(method):
+    """Traced (a vmapped batch with `throw=False`), a body that is not > 0 is `invalid_input` on its
+    own row, NaN there and nothing else touched (a negative radius or inertia used to pass as a
+    `successful` rebound); with `throw=True` the program raises naming the body. Both routes: the
+    sphere's closed form and `solve` (`method="angle"`, which serves a planar sphere exactly)."""
+    import jaximpact as ji
+
+    def row(R, m, J, throw=False):
+        o = sphere_rebound(
+            30.0, 3.0, mu=0.3, rule=Newton(0.7), radius=R, mass=m, inertia=J, throw=throw,
+            options=ji.SolveOptions(method=method),
+        )  # fmt: skip
+        return o.normal_cor, o.solution.status_code
+
+    R = jnp.asarray([0.01, -0.01, 0.01, 0.01, 0.01])
+    m = jnp.asarray([0.05, 0.05, 0.0, 0.05, -0.05])
+    J = jnp.asarray([2e-6, 2e-6, 2e-6, -1.0, 2e-6])
+    cor, code = jax.jit(jax.vmap(row))(R, m, J)
+    names = [ji.status_name(int(c)) for c in np.asarray(code)]
+    assert names == ["successful"] + ["invalid_input"] * 4, names
+    assert float(cor[0]) == pytest.approx(0.7, rel=1e-12) and np.all(np.isnan(np.asarray(cor[1:])))
+    assert "radius, mass and moment of inertia be > 0" in ji.status_message(int(code[1]))
+    with pytest.raises(Exception, match="the radius, mass and moment of inertia must be > 0"):
+        jax.block_until_ready(jax.jit(lambda R: row(R, 0.05, None, throw=True))(-0.01))
+
+
 def test_a_particle_cannot_spin_in_either_sphere():
     """`sphere_rebound` and `sphere_on_plane` take the same `spin` (a scalar about `+y`, or a
     3-vector) and refuse it alike on a particle, naming the argument; a zero spin is accepted."""

@@ -71,7 +71,9 @@ def _cases(rng, n):
         {3: np.nan},
         {5: 1.5},
         {4: 3, 5: -1.5},
-        {7: -1.0},  # negative mass: C not positive definite
+        {7: -1.0},  # a body that is not > 0 (mass, radius, inertia): outside the domain
+        {6: -0.01},
+        {8: -0.4},
         {0: 120.0},  # outside the sphere's domain
         {1: -1.0},
         {0: np.nan},
@@ -135,7 +137,8 @@ def test_kernel_equals_the_general_closed_form(planar, monkeypatch):
     np.testing.assert_array_equal(got["reversed"], ref["reversed"])
     # every regime, every outcome the statuses name
     codes = set(got["status"].tolist())
-    assert {0, 1, 2, 4, 5, 6, 9, 11} <= codes, codes
+    # (a sphere's C is positive definite whenever its body is valid: no code 4)
+    assert {0, 1, 2, 5, 6, 9, 11} <= codes, codes
     assert got["stuck"].sum() >= 20 and (~got["stuck"] & (got["status"] == 0)).sum() >= 20
     # An invalid row measures nothing: every observable NaN (the general path gave a rebound spin
     # of 0 there, `safe_sqrt` of NaN).
