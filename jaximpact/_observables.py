@@ -150,16 +150,6 @@ def sphere_rebound(
     ([`jaximpact.load_csv`][]).
     """
     where = "jaximpact.sphere_rebound"
-    for name, x in (
-        ("angle_deg", angle_deg),
-        ("speed_m_s", speed_m_s),
-        ("radius", radius),
-        ("mass", mass),
-        ("inertia", inertia),
-        ("spin", spin),
-    ):
-        if x is not None:
-            check_numeric(x, f"{where}: {name}")
     check_sphere_inputs(
         where, angle_deg=angle_deg, speed_m_s=speed_m_s, radius=radius, mass=mass,
         inertia=inertia, spin=spin,
@@ -437,14 +427,16 @@ def _compliant_rebound(
 
 
 def check_sphere_inputs(where: str, **inputs) -> None:
-    """One impact per call: every input a scalar, `spin` a scalar (about `+y`) or a 3-vector. Shapes
-    are static, so this holds under `jit` and per row under `vmap`; a batch passed as arrays gets a
-    `ValueError` naming the argument and the fix (not an error from deep inside the solve). The
-    body (`radius`, `mass`, `inertia`) must be positive and finite where it is concrete, as for
+    """A sphere's inputs (by name), each numbers (`check_numeric`) and one impact's: every input a
+    scalar, `spin` a scalar (about `+y`) or a 3-vector. Shapes are static, so this holds under
+    `jit` and per row under `vmap`; a batch passed as arrays gets a `ValueError` naming the
+    argument and the fix (not an error from deep inside the solve). The body (`radius`, `mass`,
+    `inertia`) must be positive and finite where it is concrete, as for
     [`jaximpact.sphere_on_plane`][] (a traced body cannot be read, as every check there)."""
     for name, x in inputs.items():
         if x is None:
             continue
+        check_numeric(x, f"{where}: {name}")
         shape = np.shape(x)  # a tuple or a list too; a tracer has a static shape
         if name == "spin":
             if shape not in ((), (3,)):
