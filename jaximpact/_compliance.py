@@ -100,7 +100,14 @@ from ._compliance_laws import (
     compliance_from_name as compliance_from_name,
     mindlin_ratio as mindlin_ratio,
 )
-from ._observables import SphereRebound, check_sphere_inputs, rebound_observables, sphere_inputs
+from ._observables import (
+    SphereRebound,
+    check_sphere_inputs,
+    rebound_observables,
+    sphere_approach,
+    sphere_domain,
+    sphere_inputs,
+)
 from ._restitution import RULE_KINDS, AbstractRule, RuleSpec, Stronge, _is_concrete
 from ._safe_math import safe_div, safe_norm, safe_sqrt
 from ._slip_ode import _KeepStepStart, _steppable, polish_event
@@ -658,24 +665,32 @@ def compliant_sphere_rebound(
 
     **Arguments:** as for [`jaximpact.sphere_rebound`][], plus `compliance` (and `rule`, a
     `Stronge`); `solve_options` go to [`jaximpact.solve_compliant`][].
+
+    Rows are reported as [`jaximpact.sphere_rebound`][] reports them: outside the sphere's domain
+    (an angle outside `[0, 90]`, a negative speed, a body that is not > 0) `invalid_input` with NaN
+    values (a `ValueError` with `throw=True`); without an impact (90 degrees, speed 0) `no_impact`
+    with NaN observables and the velocity and spin unchanged.
     """
+    where = "jaximpact.compliant_sphere_rebound"
     check_sphere_inputs(
-        "jaximpact.compliant_sphere_rebound", angle_deg=angle_deg, speed_m_s=speed_m_s,
-        radius=radius, mass=mass, inertia=inertia, spin=spin,
+        where, angle_deg=angle_deg, speed_m_s=speed_m_s, radius=radius, mass=mass,
+        inertia=inertia, spin=spin,
     )  # fmt: skip
     planar = spin is None or jnp.ndim(spin) == 0
-    a, speed, m, R, J, w = sphere_inputs(
-        _as_float(angle_deg),
-        _as_float(speed_m_s),
-        _as_float(mass),
-        _as_float(radius),
-        inertia,
-        spin,
+    angle_deg, speed_m_s, mass, radius = (
+        _as_float(x) for x in (angle_deg, speed_m_s, mass, radius)
     )
+    throw = solve_options.get("throw", True)
+    angle_deg, outside = sphere_domain(
+        where, angle_deg, speed_m_s, mass, radius, inertia, spin, False, throw
+    )
+    a, speed, m, R, J, w = sphere_inputs(angle_deg, speed_m_s, mass, radius, inertia, spin)
     dtype = a.dtype
     z = jnp.zeros((), dtype)
-    v = jnp.stack([speed * jnp.sin(a), z, -speed * jnp.cos(a)])
-    V = v + jnp.stack([-R * w[1], R * w[0], z])  # w x r, r = (0, 0, -R)
+    v = jnp.stack(sphere_approach(angle_deg, speed, a))
+    # outside the domain: solved as invalid (NaN, so `invalid_input`), as the rigid rebound does
+    v_in = jnp.where(outside, jnp.nan, v)
+    V = v_in + jnp.stack([-R * w[1], R * w[0], z])  # w x r, r = (0, 0, -R)
     k_t = 1.0 / m + R * R / J
     if planar:
         C = jnp.diag(jnp.stack([k_t, 1.0 / m]))
@@ -687,9 +702,11 @@ def compliant_sphere_rebound(
         C = jnp.diag(jnp.stack([k_t, k_t, 1.0 / m]))
         sol = solve_compliant(C, V, mu=mu, compliance=compliance, rule=rule, **solve_options)
         I = sol.impulse
-    obs, v_plus, w_plus = rebound_observables(v, w, I, sol.energy_change, m, R, J)
+    obs, v_plus, w_plus = rebound_observables(v_in, w, I, sol.energy_change, m, R, J)
+    # as the rigid rebound: a row without an impact, or outside the domain, measures nothing
+    unmeasured = (V[2] >= 0) | outside
     return SphereRebound(
-        **obs,
+        **{k: jnp.where(unmeasured, jnp.nan, x) for k, x in obs.items()},
         velocity=v_plus,
         spin=w_plus,
         solution=sol,  # pyright: ignore[reportArgumentType]

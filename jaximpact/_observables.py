@@ -46,30 +46,63 @@ from ._validation import _FAILURE_MESSAGES, _MESSAGES, _raise_eagerly
 if TYPE_CHECKING:
     from ._compliance import AbstractCompliance
 
-_DOMAIN_MESSAGE = (
-    "jaximpact.sphere_rebound: the approach angle angle_deg must lie in [0, 90] degrees from the "
-    "normal and the speed speed_m_s be >= 0 (pass throw=False to get the status invalid_input per "
-    "row)"
-)
+
+def _domain_text(where: str) -> str:
+    return (
+        f"{where}: the approach angle angle_deg must lie in [0, 90] degrees from the normal and the "
+        "speed speed_m_s be >= 0 (pass throw=False to get the status invalid_input per row)"
+    )
 
 
-_BODY_MESSAGE = (
-    "jaximpact.sphere_rebound: the radius, mass and moment of inertia must be > 0 (pass "
-    "throw=False to get the status invalid_input per row)"
-)
+def _body_text(where: str) -> str:
+    return (
+        f"{where}: the radius, mass and moment of inertia must be > 0 (pass throw=False to get the "
+        "status invalid_input per row)"
+    )
 
 
-def _domain_message(angle_deg, speed) -> str:
+def _domain_message(where: str, angle_deg, speed) -> str:
     a, v = np.atleast_1d(np.asarray(angle_deg)), np.atleast_1d(np.asarray(speed))
     a, v = np.broadcast_arrays(a, v)
     bad = np.isfinite(a) & np.isfinite(v) & ~((a >= 0) & (a <= 90) & (v >= 0))
     i = int(np.argmax(bad))
     return (
-        f"jaximpact.sphere_rebound: angle_deg = {float(a[i]):g}, speed_m_s = {float(v[i]):g} is "
+        f"{where}: angle_deg = {float(a[i]):g}, speed_m_s = {float(v[i]):g} is "
         "outside the domain: the approach angle must lie in [0, 90] degrees from the normal (90: "
         "grazing, no impact) and the speed be >= 0 (0: no impact); pass throw=False to get the "
         "status invalid_input per row"
     )
+
+
+def sphere_domain(where: str, angle_deg, speed, mass, radius, inertia, spin, particle, throw):
+    """The rows outside a sphere's domain: an approach angle outside `[0, 90]` degrees or a negative
+    speed (the data files' domain), or a body that is not > 0 (`body_outside`). With `throw`, an
+    error: raised where the inputs are concrete (a concrete body `check_sphere_inputs` refused
+    already), else inside the program (`eqx.error_if` on the angle returned). Shared by the rigid
+    and the compliant rebound. Returns `(angle_deg, outside)`."""
+    angle_deg = jnp.asarray(angle_deg)
+    speed = jnp.asarray(speed)
+    finite = jnp.isfinite(angle_deg) & jnp.isfinite(speed)
+    approach = finite & ~((angle_deg >= 0) & (angle_deg <= 90) & (speed >= 0))
+    _, _, m, R, J, _ = sphere_inputs(angle_deg, speed, mass, radius, inertia, spin)
+    body = body_outside(m, R, J, particle)
+    if throw:
+        if _is_concrete(approach):
+            if bool(np.any(np.asarray(approach))):
+                raise ValueError(_domain_message(where, angle_deg, speed))
+        else:
+            angle_deg = eqx.error_if(angle_deg, approach, _domain_text(where))
+        if not _is_concrete(body):
+            angle_deg = eqx.error_if(angle_deg, body, _body_text(where))
+    return angle_deg, approach | body
+
+
+def sphere_approach(angle_deg, speed, a):
+    """The centre's approach velocity `(v_x, v_y, v_z)` at `angle_deg` (`a` in radians), with no
+    normal component at exactly 90 degrees (`cos(pi / 2)` is 6e-17 in floating point: grazing is no
+    impact, as in the sphere's closed form)."""
+    v_n = jnp.where(angle_deg == 90, 0.0, -speed * jnp.cos(a))
+    return (speed * jnp.sin(a), jnp.zeros((), a.dtype), v_n)
 
 
 class SphereRebound(eqx.Module):
@@ -163,22 +196,10 @@ def sphere_rebound(
             compliance, throw,
         )  # fmt: skip
     planar = spin is None or jnp.ndim(spin) == 0
-    angle_deg = jnp.asarray(angle_deg)
     speed = jnp.asarray(speed_m_s)
-    # The domain (as the data files'): an approach angle in [0, 90] degrees from the normal and a
-    # speed >= 0; 90 degrees (grazing) and speed 0 are no impact. Outside it a row is an error.
-    finite = jnp.isfinite(angle_deg) & jnp.isfinite(speed)
-    outside = finite & ~((angle_deg >= 0) & (angle_deg <= 90) & (speed >= 0))
-    if throw:
-        if _is_concrete(outside):
-            if bool(np.any(np.asarray(outside))):
-                raise ValueError(_domain_message(angle_deg, speed))
-        else:
-            angle_deg = eqx.error_if(angle_deg, outside, _DOMAIN_MESSAGE)
-        if not all(_is_concrete(x) for x in (radius, mass, inertia) if x is not None):
-            # a traced body (a concrete one was checked above): the error inside the program
-            _, _, m, R, J, _ = sphere_inputs(angle_deg, speed, mass, radius, inertia, spin)
-            angle_deg = eqx.error_if(angle_deg, body_outside(m, R, J, particle), _BODY_MESSAGE)
+    angle_deg, outside = sphere_domain(
+        where, angle_deg, speed, mass, radius, inertia, spin, particle, throw
+    )
     call = _Call(angle_deg, speed, mu, rule, radius, mass, inertia, spin, particle, planar, options)
     if _kernel_applies(mu, rule, options):
         return _rebound_kernel(call, throw)
@@ -330,15 +351,11 @@ def _rebound_solve(c: _Call, outside, throw: bool) -> SphereRebound:
     integrates the slip phase: a check of the closed form)."""
     a, speed, m, R, J, w = c.inputs()
     dtype = a.dtype
-    if not throw:  # (with throw, sphere_rebound raised on it)
-        outside = outside | body_outside(m, R, J, c.particle)
     if c.particle:
         w = jnp.zeros(3, dtype)
-    grazing = c.angle_deg == 90  # cos(pi / 2) is 6e-17 in floating point: exactly no impact
-    v_n = jnp.where(grazing, 0.0, -speed * jnp.cos(a))
     # In components (tuples), stacked only where `solve` takes arrays (issue 12).
     zero = jnp.zeros((), dtype)
-    v = (speed * jnp.sin(a), zero, v_n)
+    v = sphere_approach(c.angle_deg, speed, a)
     if not throw:
         # solved as invalid (NaN), reported as invalid_input
         v = tuple(jnp.where(outside, jnp.nan, x) for x in v)
@@ -401,11 +418,6 @@ def _compliant_rebound(
             "needs the sphere's rotation for its tangential spring): pass particle=False, or "
             "compliance=None for the rigid particle"
         )
-    if throw and _is_concrete(angle_deg) and _is_concrete(speed_m_s):
-        # the rigid rebound's domain (and the data files'), checked on concrete inputs
-        a, v = np.asarray(angle_deg), np.asarray(speed_m_s)
-        if np.any(np.isfinite(a) & np.isfinite(v) & ~((a >= 0) & (a <= 90) & (v >= 0))):
-            raise ValueError(_domain_message(angle_deg, speed_m_s))
     if options.method != "auto":
         raise ValueError(
             f"jaximpact.sphere_rebound: method={options.method!r} chooses a path of the rigid "

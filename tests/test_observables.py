@@ -390,6 +390,38 @@ def test_a_bad_body_in_a_batch_is_its_own_rows_status(method):
         jax.block_until_ready(jax.jit(lambda R: row(R, 0.05, None, throw=True))(-0.01))
 
 
+def test_compliant_rows_outside_the_domain_are_invalid_and_measure_nothing():
+    """The compliant rebound reports its batch as the rigid one does: an angle outside [0, 90], a
+    negative speed or a body that is not > 0 is `invalid_input` with NaN values (they used to be
+    `no_impact` with a normal_cor of -1, or a `successful` rebound of a negative radius), and 90
+    degrees is exactly no impact with NaN observables (it was a rebound of the 6e-17 normal
+    velocity that cos(pi / 2) leaves)."""
+    import jaximpact as ji
+
+    hm = ji.HertzMindlin(poisson_ratio=0.3)
+
+    def row(a, s, R):
+        o = ji.compliant_sphere_rebound(
+            a, s, mu=0.3, compliance=hm, rule=ji.Stronge(0.8), radius=R, mass=0.05, throw=False
+        )
+        return o.normal_cor, o.velocity, o.solution.status._value
+
+    a = jnp.asarray([30.0, 120.0, 30.0, 30.0, 90.0])
+    s = jnp.asarray([3.0, 3.0, -1.0, 3.0, 3.0])
+    R = jnp.asarray([0.01, 0.01, 0.01, -0.01, 0.01])
+    cor, vel, code = jax.jit(jax.vmap(row))(a, s, R)
+    names = [ji.COMPLIANT_STATUS_NAMES[int(c)] for c in np.asarray(code)]
+    assert names == ["successful"] + ["invalid_input"] * 3 + ["no_impact"], names
+    cor, vel = np.asarray(cor), np.asarray(vel)
+    assert np.isfinite(cor[0]) and np.all(np.isnan(cor[1:]))
+    assert np.all(np.isnan(vel[1:4])) and np.all(np.isfinite(vel[[0, 4]]))
+    np.testing.assert_array_equal(vel[4], [3.0, 0.0, 0.0])  # grazing: unchanged, v_n exactly 0
+    with pytest.raises(ValueError, match="compliant_sphere_rebound: angle_deg = 120"):
+        ji.compliant_sphere_rebound(
+            120.0, 3.0, mu=0.3, compliance=hm, rule=ji.Stronge(0.8), radius=0.01, mass=0.05
+        )
+
+
 def test_a_particle_cannot_spin_in_either_sphere():
     """`sphere_rebound` and `sphere_on_plane` take the same `spin` (a scalar about `+y`, or a
     3-vector) and refuse it alike on a particle, naming the argument; a zero spin is accepted."""
