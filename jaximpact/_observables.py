@@ -40,7 +40,7 @@ from ._safe_math import pack, safe_div, safe_sqrt
 from ._solution import Coefficients, Solution, Status
 from ._solve import default_tolerances, solve
 from ._sphere import OBSERVABLES, solid_sphere_inertia
-from ._sphere_kernel import body_outside, sphere_impact
+from ._sphere_kernel import approach_outside, body_outside, sphere_impact
 from ._validation import _FAILURE_MESSAGES, _MESSAGES, _raise_eagerly
 
 if TYPE_CHECKING:
@@ -64,8 +64,7 @@ def _body_text(where: str) -> str:
 def _domain_message(where: str, angle_deg, speed) -> str:
     a, v = np.atleast_1d(np.asarray(angle_deg)), np.atleast_1d(np.asarray(speed))
     a, v = np.broadcast_arrays(a, v)
-    bad = np.isfinite(a) & np.isfinite(v) & ~((a >= 0) & (a <= 90) & (v >= 0))
-    i = int(np.argmax(bad))
+    i = int(np.argmax(np.asarray(approach_outside(a, v))))
     return (
         f"{where}: angle_deg = {float(a[i]):g}, speed_m_s = {float(v[i]):g} is "
         "outside the domain: the approach angle must lie in [0, 90] degrees from the normal (90: "
@@ -82,8 +81,7 @@ def sphere_domain(where: str, angle_deg, speed, mass, radius, inertia, spin, par
     and the compliant rebound. Returns `(angle_deg, outside)`."""
     angle_deg = jnp.asarray(angle_deg)
     speed = jnp.asarray(speed)
-    finite = jnp.isfinite(angle_deg) & jnp.isfinite(speed)
-    approach = finite & ~((angle_deg >= 0) & (angle_deg <= 90) & (speed >= 0))
+    approach = approach_outside(angle_deg, speed)
     _, _, m, R, J, _ = sphere_inputs(angle_deg, speed, mass, radius, inertia, spin)
     body = body_outside(m, R, J, particle)
     if throw:

@@ -214,6 +214,13 @@ class SphereImpact(NamedTuple):
     observables: dict  # the five observables (`jaximpact.OBSERVABLES`), NaN where unmeasured
 
 
+def approach_outside(angle_deg, speed):
+    """Per row: a finite approach outside the sphere's domain, the data files' (an angle outside
+    `[0, 90]` degrees from the normal, or a negative speed; 90 degrees and speed 0 are no impact)."""
+    finite = jnp.isfinite(angle_deg) & jnp.isfinite(speed)
+    return finite & ~((angle_deg >= 0) & (angle_deg <= 90) & (speed >= 0))
+
+
 def body_outside(m, R, J, particle: bool):
     """Per row: a finite radius, mass or (unless `particle`) moment of inertia that is not > 0, a
     body outside the sphere's domain (`invalid_input`; `sphere_rebound` raises where it is concrete).
@@ -270,9 +277,7 @@ def sphere_impact(
 
     # ---- the approach and the contact (1.2), (2.3)
     sa, ca = sincos_deg(angle_deg)
-    finite_in = jnp.isfinite(angle_deg) & jnp.isfinite(speed)
-    outside = finite_in & ~((angle_deg >= 0) & (angle_deg <= 90) & (speed >= 0))
-    outside = outside | body_outside(m, R, J, particle)
+    outside = approach_outside(angle_deg, speed) | body_outside(m, R, J, particle)
     vx = speed * sa
     vz = jnp.where(angle_deg == 90, 0.0, -speed * ca)  # grazing: exactly no impact
     # (each division a `safe_div`: used once, by its guard; module docstring)

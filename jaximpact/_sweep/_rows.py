@@ -93,14 +93,6 @@ def solution_columns(sol, comps, v_minus, I=None, v_plus=None, status=None) -> d
     return out
 
 
-def outside_domain(angle_deg, speed):
-    """Rows whose approach lies outside the domain of the data files (and of
-    `sphere_rebound`): an angle in `[0, 90]` degrees from the normal and a speed `>= 0`. NaN inputs
-    are not outside (their rows are invalid either way)."""
-    finite = jnp.isfinite(angle_deg) & jnp.isfinite(speed)
-    return finite & ~((angle_deg >= 0) & (angle_deg <= 90) & (speed >= 0))
-
-
 def compliant_status(sol, invalid_code, outside=None):
     """The sweep's `Status` code of a `CompliantSolution`: its own codes by name, and for an invalid
     row the reason (`invalid_code`: the rigid validation's code of the same inputs, or 0 where

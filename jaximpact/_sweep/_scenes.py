@@ -23,7 +23,7 @@ from .._safe_math import pack
 from .._solution import SCALAR_FIELDS, STATUS_NAMES
 from .._solve import default_tolerances
 from .._sphere import OBSERVABLES, solid_sphere_inertia
-from .._sphere_kernel import sphere_impact
+from .._sphere_kernel import approach_outside, sphere_impact
 from ._rows import (
     SUCCESS,
     compliant_status,
@@ -32,7 +32,6 @@ from ._rows import (
     energy_gain,
     ode_mask,
     output_names,
-    outside_domain,
     regime,
     solution_columns,
 )
@@ -433,7 +432,7 @@ class SweepSphere(AbstractSweepScene):
         dtype = g["angle_deg"].dtype
         zero = jnp.zeros((), dtype)
         deg, speed = g["angle_deg"], g["speed_m_s"]
-        outside = outside_domain(deg, speed)
+        outside = approach_outside(deg, speed)
         mu = zero if static["frictionless"] else g["mu"]
         deg_in = jnp.where(outside, jnp.nan, deg)
         speed_in = jnp.where(deg == 90, 0.0, speed)  # grazing: no impact (cos(pi/2) is not 0)
@@ -537,7 +536,7 @@ class SweepRod(AbstractSweepScene):
             # the sphere's domain (and the data files'): [0, 90] degrees, speed >= 0; 90 is grazing
             deg, speed = g["angle_deg"], g["speed_m_s"]
             a = jnp.deg2rad(deg)
-            outside = outside_domain(deg, speed)
+            outside = approach_outside(deg, speed)
             v_n = jnp.where(deg == 90, 0.0, -speed * jnp.cos(a))
             v_n = jnp.where(outside, jnp.nan, v_n)
             v_t = speed * jnp.sin(a)
