@@ -14,8 +14,10 @@ program's own while another may be compiling), then timed in interleaved rounds 
 once), so that a change of the machine's load during the measurement affects all ratios alike.
 
 Closed form: planar contacts. ODE path: 3-D turning contacts at rtol 1e-9 with the default solver;
-forward mode needs `adjoint=diffrax.ForwardMode()` (the default adjoint is reverse-only), so its
-primal is timed too. Ratios are `time(gradient) / time(forward with the default adjoint)`.
+forward mode is timed with `adjoint=diffrax.ForwardMode()` (one pass per tangent direction, where
+the default adjoint's forward mode computes the slip phase's Jacobian in every input being
+differentiated: five here, `v`, `mu` and `e`), so its primal is timed too; reverse mode with the
+default adjoint (the transpose of that Jacobian). Ratios are `time(gradient) / time(forward with the default adjoint)`.
 """
 
 from __future__ import annotations

@@ -14,6 +14,12 @@ derivatives do not go through it: a `jax.custom_jvp` gives the function's tangen
 the Jacobian `J` of the active rows computed in forward mode (by the same gathered batching)
 whenever a derivative is taken. `J @ t` is linear, so reverse mode transposes it; every order of
 `jit`, `vmap`, `jvp`, `grad` and `jacrev` works and gathers.
+
+The same derivative serves the integrated path of `method="ode"` (and of the default method where
+it integrates every turning row) without the gathering (`chunk=None`): there reverse mode
+transposes the forward-mode Jacobian instead of differentiating the integration backwards, a
+program half the size of diffrax's `RecursiveCheckpointAdjoint` (measured: the reverse-mode batch
+program of 64 rows compiles in 30 s of CPU time instead of 58 s, and runs in 17 ms instead of 70 ms).
 """
 
 from collections.abc import Callable
@@ -103,7 +109,7 @@ def _float0_zeros(x):
     return np.zeros(jnp.shape(x), dtype=jax.dtypes.float0)
 
 
-def gathered(fn: Callable, *, chunk: int = 64) -> Callable:
+def gathered(fn: Callable, *, chunk: int | None = 64) -> Callable:
     """`fn(active, diff, nondiff) -> (out, aux)` for one row, run under `jax.vmap` on the rows
     with `active` true only (module docstring).
 
@@ -115,7 +121,8 @@ def gathered(fn: Callable, *, chunk: int = 64) -> Callable:
         pytree of floating arrays, `aux` of integer or boolean arrays. `fn` must be
         forward-differentiable in `diff` (`jax.jvp`) when called with `forward=True`, and is called
         with `forward=False` otherwise (e.g. to pick a diffrax adjoint).
-    - `chunk`: rows per block (static).
+    - `chunk`: rows per block (static); `None`: no gathering (the batched form is `fn`'s own
+        `vmap`, every row in it), only the derivative by forward mode below.
 
     **Returns:**
 
@@ -161,7 +168,10 @@ def gathered(fn: Callable, *, chunk: int = 64) -> Callable:
 
         return vj
 
-    fast = _custom_vmapped(value, chunk)
+    def wrap(g):
+        return g if chunk is None else _custom_vmapped(g, chunk)
+
+    fast = wrap(value)
 
     @jax.custom_jvp
     def f(active, diff, nondiff):
@@ -176,7 +186,7 @@ def gathered(fn: Callable, *, chunk: int = 64) -> Callable:
             out, aux = fast(active, diff, nondiff)
             tout = jax.tree_util.tree_map(jnp.zeros_like, out)
         else:
-            fast_jac = _custom_vmapped(value_and_jacobian(mask), chunk)
+            fast_jac = wrap(value_and_jacobian(mask))
             out, jac, aux = fast_jac(active, diff, nondiff)
             # the tangents of the picked leaves in the order `vj` ravelled their basis
             t, _ = ravel_pytree([t.astype(x.dtype) for t, x, m in zip(t_leaves, leaves, mask) if m])

@@ -95,12 +95,19 @@ class SolveOptions(eqx.Module):
     - `stiff_solver`: the implicit solver used instead of `solver` when `C` is ill-conditioned
         (`cond(C) > 1e5`); `None` never switches. Default `diffrax.Kvaerno5()`. Not used by a
         compliant contact.
-    - `adjoint`: the diffrax adjoint of the integration. Default (`None`): `ForwardMode` when the
-        inputs are differentiated in forward mode only, else `RecursiveCheckpointAdjoint` (see
-        [`jaximpact.solve`][]). The rows that the slip-angle path (`"angle"`, or `"auto"` at an
-        rtol it meets) hands to the integrator are differentiated in forward mode whatever the
-        adjoint: their Jacobian in the inputs being differentiated, applied as a linear map, so
-        that every order of `jit`, `vmap`, `jvp` and `grad` works (`jaximpact/_gather.py`).
+    - `adjoint`: how the integrated slip phase is differentiated. Default (`None`): in forward
+        mode whatever mode the caller differentiates in: its Jacobian in the inputs being
+        differentiated (one forward-mode pass per input, batched) applied as a linear map, which
+        reverse mode transposes (`jaximpact/_gather.py`), so that every order of `jit`, `vmap`,
+        `jvp` and `grad` works with the defaults; a reverse-mode program of the integrated path
+        is then about half the size of one through `diffrax.RecursiveCheckpointAdjoint` and
+        runs several times faster (no checkpoints of every step). A diffrax adjoint instance is
+        used as given on the integrated path (`RecursiveCheckpointAdjoint()` for diffrax's own
+        reverse mode, `ForwardMode()` for forward mode only); the rows that the slip-angle path
+        (`"angle"`, or `"auto"` at an rtol it meets) hands to the integrator are differentiated
+        in forward mode whatever it says. The compliant contact's default is
+        `RecursiveCheckpointAdjoint`, or `ForwardMode` where its inputs are differentiated in
+        forward mode only (see [`jaximpact.solve`][]).
     - `max_phases`: the most loading/unloading and stick/slip phases of a compliant contact
         (static: the length of its scan). Not used by the rigid model.
 

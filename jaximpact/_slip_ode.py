@@ -61,7 +61,8 @@ class OdeOptions(eqx.Module):
     atol: Float[Array, ""] | float
     max_steps: int = eqx.field(static=True)
     stick_tol: Float[Array, ""] | float
-    adjoint: dfx.AbstractAdjoint
+    # None: the caller differentiates the slip phase itself (by forward mode, `_solve._integrate_gathered`)
+    adjoint: dfx.AbstractAdjoint | None
 
 
 class _KeepStepStart(dfx.AbstractAdaptiveSolver, dfx.AbstractWrappedSolver):
@@ -251,7 +252,7 @@ def _stage(y0, a, active, Cn, vn, mu, opts: OdeOptions) -> StageResult:
         stepsize_controller=controller,
         event=event,
         max_steps=opts.max_steps,
-        adjoint=opts.adjoint,
+        adjoint=dfx.ForwardMode() if opts.adjoint is None else opts.adjoint,
         throw=False,
     )
     fired = active & (already | sol.event_mask)  # pyright: ignore

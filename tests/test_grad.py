@@ -3,9 +3,8 @@
 Every float field of the `Solution` (impulse, v_plus, the energy change both ways, the normal work,
 the milestones `p_*` and the four equivalent coefficients) and every observable of `sphere_rebound`
 is differentiated with respect to `mu`, the rule's coefficient, `v_minus` and `C` (for the sphere:
-angle, speed, spin, radius, mass, inertia), in forward mode (`jax.jacfwd`, with
-`diffrax.ForwardMode()` on the integrated path) and in reverse mode (`jax.jacrev`, i.e. `jax.grad`
-of each output), on every path:
+angle, speed, spin, radius, mass, inertia), in forward mode (`jax.jacfwd`) and in reverse mode
+(`jax.jacrev`, i.e. `jax.grad` of each output), on every path:
 
 - planar closed form: slip throughout, slip then stick, slip then reversal (relative error <= 1e-6,
   128 random cases, all four rules);
@@ -486,10 +485,10 @@ def ode_margins_ok(theta, values, fl, names, margin):
     return True
 
 
-def ode_fn(rule_cls, mode):
-    """The integrated path's function: forward mode needs diffrax.ForwardMode()."""
-    extra = dict(adjoint=dfx.ForwardMode()) if mode == "forward" else {}
-    return contact_fn(rule_cls, 3, **ODE_OPTIONS, **extra)
+def ode_fn(rule_cls):
+    """The integrated path's function, with the default adjoint (forward mode through the
+    integration in both modes, `_gather`)."""
+    return contact_fn(rule_cls, 3, **ODE_OPTIONS)
 
 
 def ode_cases():
@@ -499,7 +498,7 @@ def ode_cases():
     data): the candidates in one call, the stencils in another, of the same program."""
     h = 1e-4
     names = output_names(3)
-    f = ode_fn(None, "forward")
+    f = ode_fn(None)
     cands = [
         random_3d_cases(np.random.default_rng(300 + i), rule_cls, ROWS_3D)
         for i, rule_cls in enumerate(RULES)
@@ -546,12 +545,13 @@ def never_nan_rows_3d():
 
 
 def test_ode_path_gradients():
-    """The integrated path's derivatives, every rule: forward mode (`ode_cases`) and reverse mode
-    (diffrax's default adjoint, RecursiveCheckpointAdjoint, with events) against central
-    differences and each other; the cases cover every 3-D path; the rows of `never_nan_rows_3d`
-    have finite values and gradients in both modes. One test, so that the two programs (forward
-    and reverse mode of every rule, the costliest of the suite) are compiled in one worker process
-    only; compiling the reverse pass through the three slip-phase solves is the costliest step."""
+    """The integrated path's derivatives, every rule, with the default adjoint: forward mode
+    (`ode_cases`) and reverse mode (the transpose of the slip phase's forward-mode Jacobian, with
+    the events' implicit derivatives) against central differences and each other; the cases cover
+    every 3-D path; the rows of `never_nan_rows_3d` have finite values and gradients in both modes.
+    One test, so that the two programs (forward and reverse mode of every rule, the costliest of
+    the suite) are compiled in one worker process only. Diffrax's own adjoints, given explicitly:
+    test_slip_ode (slow suite)."""
     cases = ode_cases()
     names = output_names(3)
     for rule_cls in RULES:
@@ -579,7 +579,7 @@ def test_ode_path_gradients():
     T = np.concatenate([cases[r][0] for r in RULES] + [nan_rows])
     kinds = np.repeat([RULE_KINDS[r.name] for r in RULES], [len(cases[r][0]) for r in RULES])
     kinds = np.concatenate([kinds, np.full(len(nan_rows), RULE_KINDS["ivanov"])])
-    J_all = reverse(ode_fn(None, "reverse"), T, kinds)
+    J_all = reverse(ode_fn(None), T, kinds)
     assert np.all(np.isfinite(J_all[len(T) - len(nan_rows) :]))
     start = 0
     for rule_cls in RULES:

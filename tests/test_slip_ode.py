@@ -176,26 +176,42 @@ def test_ode_equals_closed_form_when_direction_cannot_turn():
     np.testing.assert_allclose(b.impulse, a.impulse, rtol=1e-9, atol=1e-10)
 
 
-# A program of its own (the forward-mode diffrax solve, compiled eagerly twice): the slow suite's.
+# Programs of their own (eager derivatives of one contact, and diffrax's reverse mode through every
+# step): the slow suite's. The default suite differentiates the integrated path in both modes
+# against finite differences (test_grad.test_ode_path_gradients).
 @pytest.mark.slow
 def test_forward_and_reverse_mode_through_solve_with_the_defaults():
-    # Issue 11 item 4: `jax.jvp` / `jax.jacfwd` around `solve` pick diffrax.ForwardMode themselves
-    # (`_solve.default_adjoint`); `jax.grad` keeps the reverse-mode adjoint; both give the same
+    # Issue 11 item 4: with the default adjoint the integrated slip phase is differentiated in
+    # forward mode in every mode (`_gather`), so `jax.jvp` works wherever it is applied (also
+    # outside a `jax.jit` around `solve`, which the earlier default could not see) and `jax.grad`
+    # transposes the same Jacobian; diffrax's own adjoints, given explicitly, give the same
     # derivative of an integrated path (the turn by more than 90 degrees, then stick).
+    import diffrax as dfx
+
     C, v, mu = (jnp.asarray(x) for x in TURN_90)
 
-    def f(mu):
-        sol = ji.solve(C, v, mu=mu, rule=ji.Newton(0.5))
+    def f(mu, **options):
+        sol = ji.solve(C, v, mu=mu, rule=ji.Newton(0.5), **options)
         return sol.impulse
 
     assert bool(ji.solve(C, v, mu=mu, rule=ji.Newton(0.5)).used_ode)
     _, tangent = jax.jvp(f, (mu,), (jnp.ones(()),))
+    _, tangent_outside = jax.jvp(jax.jit(f), (mu,), (jnp.ones(()),))
     jac_fwd = jax.jacfwd(f)(mu)
     jac_rev = jax.jacrev(f)(mu)
     assert np.all(np.isfinite(np.asarray(tangent)))
     # the same derivative in both modes, to the integration's accuracy (rtol 1e-11)
     np.testing.assert_allclose(np.asarray(tangent), np.asarray(jac_rev), rtol=1e-8, atol=1e-10)
     np.testing.assert_allclose(np.asarray(jac_fwd), np.asarray(jac_rev), rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(tangent_outside), np.asarray(tangent), rtol=1e-12)
+    # diffrax's adjoints as given: its reverse mode through every step, its forward mode
+    rc = jax.jacrev(lambda m: f(m, adjoint=dfx.RecursiveCheckpointAdjoint()))(mu)
+    _, fm = jax.jvp(lambda m: f(m, adjoint=dfx.ForwardMode()), (mu,), (jnp.ones(()),))
+    np.testing.assert_allclose(np.asarray(rc), np.asarray(jac_rev), rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(fm), np.asarray(jac_rev), rtol=1e-8, atol=1e-10)
+    # diffrax's reverse-mode adjoint has no forward mode: JAX's error, as the docstring says
+    with pytest.raises(TypeError, match="custom_vjp"):
+        jax.jvp(lambda m: f(m, adjoint=dfx.RecursiveCheckpointAdjoint()), (mu,), (jnp.ones(()),))
 
 
 def test_default_adjoint_follows_the_differentiation_mode():
