@@ -19,7 +19,9 @@ The same derivative serves the integrated path of `method="ode"` (and of the def
 it integrates every turning row) without the gathering (`chunk=None`): there reverse mode
 transposes the forward-mode Jacobian instead of differentiating the integration backwards, a
 program half the size of diffrax's `RecursiveCheckpointAdjoint` (measured: the reverse-mode batch
-program of 64 rows compiles in 30 s of CPU time instead of 58 s, and runs in 17 ms instead of 70 ms).
+program of 64 rows compiles in 30 s of CPU time instead of 58 s, and runs in 17 ms instead of 70 ms;
+the gradient benchmark's loss in three parameters over 300 rows costs 4.9 forward evaluations
+instead of 9.3).
 """
 
 from collections.abc import Callable

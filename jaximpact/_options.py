@@ -100,8 +100,8 @@ class SolveOptions(eqx.Module):
         differentiated (one forward-mode pass per input, batched) applied as a linear map, which
         reverse mode transposes (`jaximpact/_gather.py`), so that every order of `jit`, `vmap`,
         `jvp` and `grad` works with the defaults; a reverse-mode program of the integrated path
-        is then about half the size of one through `diffrax.RecursiveCheckpointAdjoint` and
-        runs several times faster (no checkpoints of every step). A diffrax adjoint instance is
+        then stores no checkpoints of every step, and runs 2 to 4 times faster than one through
+        `diffrax.RecursiveCheckpointAdjoint` (measured: `jaximpact/_gather.py`). A diffrax adjoint instance is
         used as given on the integrated path (`RecursiveCheckpointAdjoint()` for diffrax's own
         reverse mode, `ForwardMode()` for forward mode only); the rows that the slip-angle path
         (`"angle"`, or `"auto"` at an rtol it meets) hands to the integrator are differentiated

@@ -613,8 +613,9 @@ def _solve_path(C, v, mu, rule, opts, choice, opts_stiff, stiff_mode, end_impuls
         # No diffrax adjoint asked for: the slip phase is differentiated in forward mode in every
         # mode, its Jacobian in the inputs being differentiated applied as a linear map (`_gather`,
         # without gathering: every row here integrates). Reverse mode transposes that map instead
-        # of differentiating the integration backwards: its program is half the size of
-        # `RecursiveCheckpointAdjoint`'s (it compiles in half the time) and runs about 4x faster,
+        # of differentiating the integration backwards: no checkpoints of every step (measured:
+        # 64 rows, `grad` in mu, 30 s of compile CPU instead of 58 s and 17 ms instead of 70 ms;
+        # the gradient benchmark's loss in three parameters, 4.9x its forward instead of 9.3x),
         # and `jax.jvp` works wherever it is applied.
         op, steps, failed = _integrate_gathered(
             C3, v3, mu, rule, opts, opts_stiff, stiff_mode, use, chunk=None
