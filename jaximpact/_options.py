@@ -101,11 +101,11 @@ class SolveOptions(eqx.Module):
         reverse mode transposes (`jaximpact/_gather.py`), so that every order of `jit`, `vmap`,
         `jvp` and `grad` works with the defaults; a reverse-mode program of the integrated path
         then stores no checkpoints of every step, and runs 2 to 4 times faster than one through
-        `diffrax.RecursiveCheckpointAdjoint` (measured: `jaximpact/_gather.py`). A diffrax adjoint instance is
-        used as given on the integrated path (`RecursiveCheckpointAdjoint()` for diffrax's own
-        reverse mode, `ForwardMode()` for forward mode only); the rows that the slip-angle path
-        (`"angle"`, or `"auto"` at an rtol it meets) hands to the integrator are differentiated
-        in forward mode whatever it says. The compliant contact's default is
+        `diffrax.RecursiveCheckpointAdjoint` (measured: `jaximpact/_gather.py`). A diffrax
+        adjoint instance is used as given on the integrated path (`RecursiveCheckpointAdjoint()`
+        for diffrax's own reverse mode, `ForwardMode()` for forward mode only); the rows that the
+        slip-angle path (`"angle"`, or `"auto"` at an rtol it meets) hands to the integrator are
+        differentiated in forward mode whatever it says. The compliant contact's default is
         `RecursiveCheckpointAdjoint`, or `ForwardMode` where its inputs are differentiated in
         forward mode only (see [`jaximpact.solve`][]).
     - `max_phases`: the most loading/unloading and stick/slip phases of a compliant contact

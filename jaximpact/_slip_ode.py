@@ -61,7 +61,8 @@ class OdeOptions(eqx.Module):
     atol: Float[Array, ""] | float
     max_steps: int = eqx.field(static=True)
     stick_tol: Float[Array, ""] | float
-    # None: the caller differentiates the slip phase itself (by forward mode, `_solve._integrate_gathered`)
+    # None: the caller differentiates the slip phase itself, by forward mode
+    # (`_solve._integrate_gathered`); the solves then run with diffrax's `ForwardMode`
     adjoint: dfx.AbstractAdjoint | None
 
 

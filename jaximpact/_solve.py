@@ -93,7 +93,8 @@ def ode_options(
     dtype, *, rtol=None, atol=None, solver=None, max_steps=4096, stick_tol=None, adjoint=None
 ) -> OdeOptions:
     """The slip-phase integration options of `solve` (its arguments of the same names; `None`
-    takes the dtype's defaults), validated."""
+    takes the dtype's defaults, and an `adjoint` of `None` stays `None`: the slip phase's
+    derivative by forward mode, `_integrate_gathered`), validated."""
     tols = default_tolerances(dtype)
     # Tolerances are data, not static structure: arrays (traced under jit or vmap, or concrete), so
     # one compiled solve serves every rtol (a Python float would be a new compilation per value).
